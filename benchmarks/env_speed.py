@@ -1,0 +1,74 @@
+"""Environment steps per second: 3 pursuers, training arena, random actions, one process.
+
+Prints the overall rate and what each part of a step costs, timed in isolation on the
+states the run visited. Usage: python benchmarks/env_speed.py [--steps 20000] [--pursuers 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from dacoop import PursuitEnv
+from dacoop.evader import evader_step
+from dacoop.forces import apf_step
+from dacoop.params import N_ACTIONS, action_parameters
+
+
+def per_call_us(fn, repeat: int) -> float:
+    start = time.perf_counter()
+    for _ in range(repeat):
+        fn()
+    return (time.perf_counter() - start) / repeat * 1e6
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=20000)
+    parser.add_argument("--pursuers", type=int, default=3)
+    parser.add_argument("--arena", default="training")
+    args = parser.parse_args()
+
+    env = PursuitEnv(args.arena, n_pursuers=args.pursuers, mode="train")
+    rng = np.random.default_rng(0)
+    actions = rng.integers(0, N_ACTIONS, (args.steps, args.pursuers))
+    env.reset(seed=0)
+    episodes = 1
+    start = time.perf_counter()
+    for a in actions:
+        _, _, terminated, truncated, _ = env.step(a)
+        if terminated or truncated:
+            env.reset()
+            episodes += 1
+    elapsed = time.perf_counter() - start
+    print(f"arena {args.arena}, {args.pursuers} pursuers, {args.steps} steps, {episodes} episodes")
+    print(f"env_steps_per_s {args.steps / elapsed:.0f}  ({elapsed / args.steps * 1e6:.1f} us/step, incl. resets)")
+
+    # Per-part costs, each timed on the state the run ended in.
+    env.reset(seed=1)
+    for a in actions[:50]:
+        env.step(a)
+    n = env.n
+    phys = env.physics
+    positions = phys.positions.copy()
+    eta, lam = action_parameters(actions[0])
+    velocities = np.zeros((n + 1, 2))
+    parts = {
+        "physics step (pymunk)": lambda: phys.step(velocities, 0.1),
+        f"nearest obstacles ({n + 1} queries)": lambda: phys.nearest_obstacles(positions),
+        "sensing (queries, distances)": env._sense,
+        "potential field + wall following": lambda: apf_step(
+            positions[:n], env.headings, positions[n], env._points, eta, lam, env.apf),
+        "evader policy": lambda: evader_step(
+            positions[n], env.evader_state, positions[:n], env._evader_point, env.evader_params, env.rng),
+        "observation": env._observe,
+        "snapshot (on demand only)": env.snapshot,
+    }
+    for name, fn in parts.items():
+        print(f"  {name:<36} {per_call_us(fn, 5000):7.1f} us")
+
+
+if __name__ == "__main__":
+    main()

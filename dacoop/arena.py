@@ -1,0 +1,444 @@
+"""Arenas as data: the JSON format, its validation, loading and spawn rule (spec section 1).
+
+An arena is a rectangle `size_m` = [width_x, height_y] with walls on all four sides and the
+origin at its lower-left corner, a list of convex obstacles (boxes, convex polygons, circles),
+and two spawn regions: ranges of robot *centres* for the pursuers' row and for the evader.
+docs/arena-format.md describes the file format; arenas/arena.schema.json is generated from
+the models here (`python -m dacoop.arena --write-schema`) so editors can check files as
+they are typed.
+
+Loading never raises anything but `ArenaError`, whose message has one line per problem,
+`file: field.path[i]: reason`. The models are pure data: geometry is exposed exactly
+(`polygon_vertices()`, or `center_m` and `radius_m`) for the physics to build its shapes.
+
+>>> arena = load_arena("training")
+>>> arena.size_m, len(arena.obstacles), arena.max_pursuers()
+((3.6, 5.0), 5, 9)
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.resources
+import json
+import math
+import os
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated, Literal, TextIO, Union
+
+import numpy as np
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from dacoop.params import WorldParams
+
+if TYPE_CHECKING:
+    from importlib.resources.abc import Traversable
+
+ROBOT_RADIUS_M = WorldParams().robot_radius_m
+"""Clearance every spawned centre keeps from walls and obstacles."""
+MAX_COORDINATE_M = 1000.0
+"""Bound on every number in an arena file; keeps the geometry below free of overflow."""
+TOLERANCE_M = 1e-9
+"""Slack for touching contacts, so float rounding (3.4 - 0.2 < 3.2) does not reject them."""
+SCHEMA_FILE = "arena.schema.json"
+OBSTACLE_TYPES = ("box", "polygon", "circle")
+
+# Source checkouts and editable installs: setuptools' editable finder cannot map a package
+# without __init__.py, so there `dacoop.arenas` does not import, but the files sit here.
+_SOURCE_ARENAS = Path(__file__).resolve().parent.parent / "arenas"
+
+Xy = tuple[float, float]
+
+
+class ArenaError(ValueError):
+    """An arena that cannot be used; `problems` holds (field path, reason) pairs ("" = whole file)."""
+
+    def __init__(self, source: str, problems: list[tuple[str, str]]):
+        self.source = source
+        self.problems = problems
+        super().__init__("\n".join(f"{source}: {path}: {reason}" if path else f"{source}: {reason}"
+                                   for path, reason in problems))
+
+
+class _GeometryProblems(ValueError):
+    """Raised inside validation so the field paths of cross-field checks survive pydantic."""
+
+    def __init__(self, problems: list[tuple[str, str]]):
+        self.problems = problems
+        super().__init__("; ".join(f"{path}: {reason}" for path, reason in problems))
+
+
+def _increasing(pair: Xy) -> Xy:
+    if not pair[0] < pair[1]:
+        raise ValueError(f"need lo < hi, got [{pair[0]:g}, {pair[1]:g}]")
+    return pair
+
+
+def _convex(points: tuple[Xy, ...]) -> tuple[Xy, ...]:
+    n = len(points)
+    if n < 3:
+        raise ValueError(f"need at least 3 points, got {n}")
+    turns = []
+    for i in range(n):
+        (ax, ay), (bx, by), (cx, cy) = points[i - 1], points[i], points[(i + 1) % n]
+        ux, uy, vx, vy = bx - ax, by - ay, cx - bx, cy - by
+        turns.append((ux * vy - uy * vx, ux * vx + uy * vy))
+    for i, (cross, _) in enumerate(turns):
+        if cross == 0.0:
+            raise ValueError(f"degenerate at vertex {i}: it repeats or lines up with its neighbours")
+    signs = [cross > 0.0 for cross, _ in turns]
+    if len(set(signs)) > 1:
+        odd = signs.index(sum(signs) * 2 < n)
+        raise ValueError(f"not convex: the outline turns the other way at vertex {odd}")
+    # Same-sign turns can still wind twice (a pentagram); a convex outline turns once.
+    winding = abs(sum(math.atan2(cross, dot) for cross, dot in turns)) / (2.0 * math.pi)
+    if abs(winding - 1.0) > 1e-6:
+        raise ValueError(f"not convex: the outline crosses itself (winds {winding:.0f} times)")
+    return points
+
+
+Metres = Annotated[float, Field(allow_inf_nan=False, ge=-MAX_COORDINATE_M, le=MAX_COORDINATE_M)]
+Length = Annotated[float, Field(allow_inf_nan=False, gt=0.0, le=MAX_COORDINATE_M)]
+Point = Annotated[tuple[Metres, Metres], Field(description="[x, y] in metres")]
+Range = Annotated[tuple[Metres, Metres], AfterValidator(_increasing),
+                  Field(description="[lo, hi] in metres, lo < hi")]
+
+
+class _Data(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Box(_Data):
+    """Axis-aligned box, x-range by y-range."""
+
+    type: Literal["box"]
+    name: str | None = None
+    x_m: Range
+    y_m: Range
+
+    def polygon_vertices(self) -> list[Xy]:
+        """Corners, counter-clockwise from the lower-left one."""
+        (x0, x1), (y0, y1) = self.x_m, self.y_m
+        return [(x0, y0), (x1, y0), (x1, y1), (x0, y1)]
+
+
+class Polygon(_Data):
+    """Convex polygon; the vertices may wind either way."""
+
+    type: Literal["polygon"]
+    name: str | None = None
+    vertices_m: Annotated[tuple[Point, ...], AfterValidator(_convex),
+                          Field(description="at least 3 [x, y] points of a convex outline",
+                                json_schema_extra={"minItems": 3})]
+
+    def polygon_vertices(self) -> list[Xy]:
+        """Vertices, counter-clockwise."""
+        pts = list(self.vertices_m)
+        twice_area = sum(ax * by - bx * ay for (ax, ay), (bx, by) in zip(pts, pts[1:] + pts[:1]))
+        return pts if twice_area > 0.0 else pts[::-1]
+
+
+class Circle(_Data):
+    """Disc."""
+
+    type: Literal["circle"]
+    name: str | None = None
+    center_m: Point
+    radius_m: Length
+
+
+Obstacle = Annotated[Union[Box, Polygon, Circle], Field(discriminator="type")]
+
+
+class PursuerSpawn(_Data):
+    """Ranges of the pursuers' centres; they start in a row along +x."""
+
+    x_m: Range
+    y_m: Range
+    row_spacing_m: Length = Field(0.4, description="x distance between neighbours in the row")
+
+
+class EvaderSpawn(_Data):
+    """Ranges of the evader's centre."""
+
+    x_m: Range
+    y_m: Range
+
+
+class Spawn(_Data):
+    pursuers: PursuerSpawn
+    evader: EvaderSpawn
+
+
+class Arena(_Data):
+    """A walled rectangle with obstacles and spawn regions; origin at the lower-left corner."""
+
+    schema_path: str | None = Field(None, alias="$schema", exclude=True,
+                                    description="JSON Schema of this file, for editors; ignored")
+    name: str = Field(description="short name, shown by `dacoop arena check` and in logs")
+    description: str = ""
+    size_m: Annotated[tuple[Length, Length], Field(description="[width along x, height along y]")]
+    obstacles: tuple[Obstacle, ...] = Field((), description="boxes, convex polygons and circles inside the walls")
+    spawn: Spawn
+    default_pursuers: int = Field(ge=1, description="team size when none is asked for")
+
+    @model_validator(mode="after")
+    def _check_geometry(self) -> Arena:
+        problems = _geometry_problems(self)
+        if problems:
+            raise _GeometryProblems(problems)
+        return self
+
+    def max_pursuers(self) -> int:
+        """How many pursuers fit in the spawn row."""
+        p = self.spawn.pursuers
+        return 1 + int((p.x_m[1] - p.x_m[0] + TOLERANCE_M) / p.row_spacing_m)
+
+    def check_pursuers(self, n: int) -> None:
+        """Raise ValueError unless a team of n pursuers can spawn here."""
+        if n < 1 or n > self.max_pursuers():
+            p = self.spawn.pursuers
+            raise ValueError(
+                f"arena {self.name!r} fits 1 to {self.max_pursuers()} pursuers in its spawn row "
+                f"(x {p.x_m[0]:g}-{p.x_m[1]:g} m at {p.row_spacing_m:g} m spacing), got {n}")
+
+    def spawn_positions(self, n_pursuers: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """Start centres by the spawn rule: ((n, 2) pursuers, (2,) evader).
+
+        Draw order: the first pursuer's x then y, then the evader's x then y.
+        """
+        self.check_pursuers(n_pursuers)
+        p, e = self.spawn.pursuers, self.spawn.evader
+        row_m = p.row_spacing_m * (n_pursuers - 1)
+        first = np.array([rng.uniform(p.x_m[0], max(p.x_m[0], p.x_m[1] - row_m)), rng.uniform(*p.y_m)])
+        pursuers = first + np.outer(np.arange(n_pursuers), [p.row_spacing_m, 0.0])
+        evader = np.array([rng.uniform(*e.x_m), rng.uniform(*e.y_m)])
+        return pursuers, evader
+
+
+# --- exact geometry for validation (a few vertices each, so plain floats) ---------------------
+
+def _bounds(ob: Box | Polygon | Circle) -> tuple[float, float, float, float]:
+    if isinstance(ob, Circle):
+        (x, y), r = ob.center_m, ob.radius_m
+        return x - r, y - r, x + r, y + r
+    xs, ys = zip(*ob.polygon_vertices())
+    return min(xs), min(ys), max(xs), max(ys)
+
+
+def _point_segment_distance(p: Xy, a: Xy, b: Xy) -> float:
+    ex, ey, px, py = b[0] - a[0], b[1] - a[1], p[0] - a[0], p[1] - a[1]
+    length2 = ex * ex + ey * ey
+    t = min(1.0, max(0.0, (px * ex + py * ey) / length2)) if length2 > 0.0 else 0.0
+    return math.hypot(px - t * ex, py - t * ey)
+
+
+def _separated(a: list[Xy], b: list[Xy]) -> bool:
+    """Separating-axis test for two convex CCW polygons (touching is not separated)."""
+    for poly in (a, b):
+        for (x0, y0), (x1, y1) in zip(poly, poly[1:] + poly[:1]):
+            nx, ny = y1 - y0, x0 - x1
+            pa = [nx * x + ny * y for x, y in a]
+            pb = [nx * x + ny * y for x, y in b]
+            if max(pa) < min(pb) or max(pb) < min(pa):
+                return True
+    return False
+
+
+def _convex_distance(a: list[Xy], b: list[Xy]) -> float:
+    """Distance between two convex CCW polygons; 0 when they overlap or touch."""
+    if not _separated(a, b):
+        return 0.0
+    return min(_point_segment_distance(p, q0, q1)
+               for poly, other in ((a, b), (b, a)) for p in poly
+               for q0, q1 in zip(other, other[1:] + other[:1]))
+
+
+def _region_distance(ob: Box | Polygon | Circle, x_m: Xy, y_m: Xy) -> float:
+    """Distance from the rectangle x_m by y_m to the obstacle's surface."""
+    if isinstance(ob, Circle):
+        (cx, cy), r = ob.center_m, ob.radius_m
+        dx, dy = max(x_m[0] - cx, 0.0, cx - x_m[1]), max(y_m[0] - cy, 0.0, cy - y_m[1])
+        return max(0.0, math.hypot(dx, dy) - r)
+    rect = [(x_m[0], y_m[0]), (x_m[1], y_m[0]), (x_m[1], y_m[1]), (x_m[0], y_m[1])]
+    return _convex_distance(ob.polygon_vertices(), rect)
+
+
+def _label(i: int, ob: Box | Polygon | Circle) -> str:
+    return f"obstacles[{i}]" + (f" ({ob.name})" if ob.name else "")
+
+
+def _geometry_problems(arena: Arena) -> list[tuple[str, str]]:
+    """Cross-field checks: obstacles inside the walls, spawn regions clear, the row fits."""
+    width, height = arena.size_m
+    r = ROBOT_RADIUS_M
+    problems = []
+    for i, ob in enumerate(arena.obstacles):
+        x0, y0, x1, y1 = _bounds(ob)
+        if x0 < -TOLERANCE_M or y0 < -TOLERANCE_M or x1 > width + TOLERANCE_M or y1 > height + TOLERANCE_M:
+            problems.append((f"obstacles[{i}]", f"outside the arena [0, {width:g}] x [0, {height:g}] m: "
+                             f"spans x {x0:g}-{x1:g}, y {y0:g}-{y1:g}"))
+    for key in ("pursuers", "evader"):
+        region = getattr(arena.spawn, key)
+        (x0, x1), (y0, y1) = region.x_m, region.y_m
+        if x0 < r - TOLERANCE_M or y0 < r - TOLERANCE_M or x1 > width - r + TOLERANCE_M or y1 > height - r + TOLERANCE_M:
+            problems.append((f"spawn.{key}", f"centres must keep the robot radius {r:g} m from the walls: "
+                             f"need x within {r:g}-{width - r:g}, y within {r:g}-{height - r:g}, "
+                             f"got x {x0:g}-{x1:g}, y {y0:g}-{y1:g}"))
+        for i, ob in enumerate(arena.obstacles):
+            clearance = _region_distance(ob, region.x_m, region.y_m)
+            if clearance < r - TOLERANCE_M:
+                problems.append((f"spawn.{key}", f"overlaps {_label(i, ob)}: a robot centred in the region "
+                                 f"comes within {clearance:.3g} m of it, need at least {r:g} m"))
+    p = arena.spawn.pursuers
+    if p.row_spacing_m < 2.0 * r - TOLERANCE_M:
+        problems.append(("spawn.pursuers.row_spacing_m", f"must be at least two robot radii ({2.0 * r:g} m) "
+                         f"so pursuers do not overlap, got {p.row_spacing_m:g}"))
+    elif arena.default_pursuers > arena.max_pursuers():
+        problems.append(("spawn.pursuers.x_m", f"too narrow for a row of {arena.default_pursuers} pursuers "
+                         f"(default_pursuers) at {p.row_spacing_m:g} m spacing: {p.x_m[1] - p.x_m[0]:g} m wide, "
+                         f"fits up to {arena.max_pursuers()}"))
+    return problems
+
+
+# --- loading -----------------------------------------------------------------------------------
+
+def _field_path(loc: tuple[int | str, ...]) -> str:
+    # Pydantic puts the union's tag after an obstacle's index (obstacles, 2, "polygon", ...);
+    # the file has no such level.
+    if len(loc) > 2 and loc[0] == "obstacles":
+        loc = loc[:2] + loc[3:]
+    path = ""
+    for part in loc:
+        if isinstance(part, int):
+            path += f"[{part}]"
+        elif part.isidentifier() or part == "$schema":
+            path += f".{part}" if path else part
+        else:  # an unknown key may hold anything, line breaks included
+            path += f"[{json.dumps(part)}]"
+    return path
+
+
+def _problems(error: ValidationError) -> list[tuple[str, str]]:
+    problems = []
+    for e in error.errors(include_url=False):
+        cause = e.get("ctx", {}).get("error")
+        if isinstance(cause, _GeometryProblems):
+            problems.extend(cause.problems)
+            continue
+        path, kind, value = _field_path(e["loc"]), e["type"], e["input"]
+        if kind == "value_error":
+            reason = str(cause)
+        elif kind == "missing":
+            reason = "missing item" if isinstance(e["loc"][-1], int) else "missing required key"
+        elif kind == "extra_forbidden":
+            reason = "unknown key"
+        elif kind == "union_tag_not_found":
+            path, reason = f"{path}.type", f"missing required key, one of {', '.join(OBSTACLE_TYPES)}"
+        elif kind == "union_tag_invalid":
+            path, reason = f"{path}.type", f"need one of {', '.join(OBSTACLE_TYPES)}, got {_short(value['type'])}"
+        else:
+            reason = e["msg"][:1].lower() + e["msg"][1:]
+            if kind != "json_invalid" and not isinstance(value, (dict, list)):
+                reason += f", got {_short(value)}"
+        problems.append((path, reason))
+    return problems
+
+
+def _short(value: object) -> str:
+    text = json.dumps(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def parse_arena(text: str | bytes, source: str = "<string>") -> Arena:
+    """Arena from JSON text; any problem raises ArenaError naming `source`."""
+    try:
+        return Arena.model_validate_json(text, strict=True)
+    except ValidationError as error:
+        raise ArenaError(source, _problems(error)) from None
+
+
+def _arenas_dir() -> Traversable:
+    try:
+        return importlib.resources.files("dacoop.arenas")
+    except ModuleNotFoundError:
+        return _SOURCE_ARENAS
+
+
+def shipped_arenas() -> list[str]:
+    """Names of the arenas shipped in arenas/ (the package dacoop.arenas)."""
+    return sorted(f.name[: -len(".json")] for f in _arenas_dir().iterdir()
+                  if f.name.endswith(".json") and f.name != SCHEMA_FILE)
+
+
+def load_arena(source: Arena | str | os.PathLike[str]) -> Arena:
+    """An Arena as is, a shipped arena by name ("training"), or an arena file by path.
+
+    A string without a directory part or suffix is a name; write ./lab for a file called lab.
+    """
+    if isinstance(source, Arena):
+        return source
+    if isinstance(source, str) and "/" not in source and os.sep not in source and not Path(source).suffix:
+        if source not in shipped_arenas():
+            raise ArenaError(source, [("", f"no shipped arena of that name; shipped: {', '.join(shipped_arenas())} "
+                                           "(or give the path of a .json file)")])
+        file = _arenas_dir().joinpath(f"{source}.json")
+    else:
+        file = Path(source)
+    try:
+        data = file.read_bytes()
+    except FileNotFoundError:
+        raise ArenaError(str(file), [("", "no such file")]) from None
+    except (OSError, ValueError) as error:  # ValueError: a NUL in the path
+        raise ArenaError(str(file), [("", f"cannot read: {getattr(error, 'strerror', None) or error}")]) from None
+    return parse_arena(data, str(file))
+
+
+def arena_schema() -> dict:
+    """JSON Schema of arena files, generated from the models."""
+    return {"$schema": "https://json-schema.org/draft/2020-12/schema", **Arena.model_json_schema()}
+
+
+def _summary(arena: Arena) -> str:
+    width, height = arena.size_m
+    n_obstacles, n_pursuers = len(arena.obstacles), arena.default_pursuers
+    return (f"{arena.name}, {width} x {height} m, {n_obstacles} obstacle{'s' * (n_obstacles != 1)}, "
+            f"{n_pursuers} pursuer{'s' * (n_pursuers != 1)} (fits up to {arena.max_pursuers()})")
+
+
+def check_files(paths: Sequence[str], out: TextIO | None = None) -> int:
+    """`dacoop arena check`: one line per file (one per problem for a broken one); 1 if any failed."""
+    out = sys.stdout if out is None else out
+    failed = False
+    for path in paths:
+        try:
+            arena = load_arena(path)
+        except ArenaError as error:
+            failed = True
+            for field, reason in error.problems:
+                print(f"{path}: error: {field}: {reason}" if field else f"{path}: error: {reason}", file=out)
+        else:
+            print(f"{path}: ok — {_summary(arena)}", file=out)
+    return int(failed)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m dacoop.arena",
+                                     description="Check arena files, or regenerate the arena JSON Schema.")
+    parser.add_argument("files", nargs="*", metavar="FILE", help="arena files (or shipped names) to check")
+    parser.add_argument("--write-schema", nargs="?", const=str(_SOURCE_ARENAS / SCHEMA_FILE), metavar="PATH",
+                        help=f"write the schema (default: {_SOURCE_ARENAS / SCHEMA_FILE}) and exit")
+    args = parser.parse_args(argv)
+    if args.write_schema:
+        Path(args.write_schema).write_text(json.dumps(arena_schema(), indent=2) + "\n", encoding="utf-8")
+        print(f"wrote {args.write_schema}")
+        return 0
+    if not args.files:
+        parser.error("give arena files to check, or --write-schema")
+    return check_files(args.files)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

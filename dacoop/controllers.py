@@ -1,0 +1,77 @@
+"""Pursuer controllers that need no learning, and the one interface every controller has.
+
+A controller plays one step of an environment: ``controller.step(env, obs, overrides)``
+returns what ``env.step`` returns. The APF controllers call ``env.step_parameters`` with
+their (eta, lambda); learned policies (``dacoop.policy``) call ``env.step`` with action
+indices. Controllers are described by a small picklable ``ControllerSpec`` so evaluation
+workers and the viewer can build them.
+
+The modified APF (the paper's baseline) scales both parameters by
+``min(1, d / full_distance_m)`` with d the pursuer's distance to the evader: full strength
+from 2 m (the sensing range) out, shrinking linearly to 0 at the evader. The paper says
+only that they shrink to 0 with the distance; this linear schedule is our choice.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from dacoop.env import PursuitEnv
+
+CONTROLLERS = ("apf", "modified-apf", "policy")
+
+
+class FixedApf:
+    """The same (eta, lambda) for every pursuer, every step."""
+
+    def __init__(self, eta: float, lam: float):
+        self.eta, self.lam = float(eta), float(lam)
+        self.name = f"APF (eta {self.eta:g}, lambda {self.lam:g})"
+
+    def step(self, env: PursuitEnv, obs: np.ndarray, overrides: Mapping | None = None):
+        return env.step_parameters(self.eta, self.lam, overrides)
+
+
+class ModifiedApf:
+    """(eta, lambda) shrinking linearly to 0 as a pursuer closes in on the evader."""
+
+    def __init__(self, eta: float, lam: float, full_distance_m: float = 2.0):
+        self.eta, self.lam, self.full_distance_m = float(eta), float(lam), float(full_distance_m)
+        self.name = f"modified APF (eta {self.eta:g}, lambda {self.lam:g} at {self.full_distance_m:g} m)"
+
+    def step(self, env: PursuitEnv, obs: np.ndarray, overrides: Mapping | None = None):
+        distance = obs[:, 2].astype(float) * env.world.observation_scale_m
+        scale = np.minimum(1.0, distance / self.full_distance_m)
+        return env.step_parameters(self.eta * scale, self.lam * scale, overrides)
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    """What to build: kind "apf" or "modified-apf" with eta and lam, or "policy" with a checkpoint."""
+
+    kind: str = "apf"
+    eta: float = 0.15
+    lam: float = 0.5
+    policy: str = "default"
+
+    def build(self):
+        if self.kind == "apf":
+            return FixedApf(self.eta, self.lam)
+        if self.kind == "modified-apf":
+            return ModifiedApf(self.eta, self.lam)
+        if self.kind == "policy":
+            from dacoop.policy import PolicyController, load_policy
+
+            return PolicyController(load_policy(self.policy))
+        raise ValueError(f"unknown controller {self.kind!r}; choose one of {CONTROLLERS}")
+
+    def action_space(self) -> str:
+        """The environment action space this controller needs."""
+        if self.kind != "policy":
+            return "dacoop"
+        from dacoop.policy import load_policy
+
+        return load_policy(self.policy).metadata.action_space

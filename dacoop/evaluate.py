@@ -1,0 +1,156 @@
+"""Evaluation: play many episodes with one controller and report rates with confidence intervals.
+
+Episode k of an evaluation with seed s is reset with a seed drawn from ``SeedSequence([s, k])``,
+so an evaluation is reproducible, independent of how its episodes are split over workers,
+and two evaluation seeds share no episode.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from dacoop.controllers import ControllerSpec
+from dacoop.env import PursuitEnv
+from dacoop.params import WorldParams
+
+_DT_S = WorldParams().dt_s
+
+OUTCOMES = ("success", "collision", "timeout")
+
+
+def episode_seed(seed: int, episode: int) -> int:
+    return int(np.random.SeedSequence([seed, episode]).generate_state(1)[0])
+
+
+def wilson_interval(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """95 % Wilson score interval for k successes in n trials (good near 0 % and 100 %)."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = k / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+@dataclass(frozen=True)
+class EnvSpec:
+    """How to build the evaluation environment (picklable, for workers)."""
+
+    arena: str = "training"
+    n_pursuers: int | None = None
+    mode: str = "eval"
+    action_space: str = "dacoop"
+
+    def build(self) -> PursuitEnv:
+        return PursuitEnv(self.arena, self.n_pursuers, mode=self.mode, action_space=self.action_space)
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    episode: int
+    outcome: str
+    steps: int
+    teleop: bool = False
+
+
+@dataclass
+class EvalResult:
+    """Counts, rates with 95 % intervals, and the mean capture time of successful episodes."""
+
+    controller: str
+    arena: str
+    n_pursuers: int
+    seed: int
+    episodes: list[EpisodeResult] = field(default_factory=list)
+
+    def count(self, outcome: str) -> int:
+        return sum(e.outcome == outcome for e in self.episodes)
+
+    def rate(self, outcome: str) -> float:
+        return self.count(outcome) / len(self.episodes) if self.episodes else 0.0
+
+    def mean_capture_steps(self) -> float | None:
+        steps = [e.steps for e in self.episodes if e.outcome == "success"]
+        return float(np.mean(steps)) if steps else None
+
+    def summary(self) -> dict:
+        n = len(self.episodes)
+        out = {"controller": self.controller, "arena": self.arena, "n_pursuers": self.n_pursuers,
+               "seed": self.seed, "episodes": n}
+        for outcome in OUTCOMES:
+            k = self.count(outcome)
+            lo, hi = wilson_interval(k, n)
+            out[outcome] = {"count": k, "rate": k / n if n else 0.0, "ci95": [lo, hi]}
+        steps = self.mean_capture_steps()
+        out["mean_capture_steps"] = steps
+        out["mean_capture_time_s"] = None if steps is None else steps * _DT_S
+        return out
+
+    def format(self) -> str:
+        s = self.summary()
+        lines = [f"{s['controller']} on {s['arena']}, {s['n_pursuers']} pursuers, {s['episodes']} episodes (seed {s['seed']})"]
+        for outcome in OUTCOMES:
+            o = s[outcome]
+            lo, hi = o["ci95"]
+            lines.append(f"  {outcome:<9} {100 * o['rate']:5.1f} %  (95 % CI {100 * lo:.1f} - {100 * hi:.1f} %, {o['count']})")
+        steps = s["mean_capture_steps"]
+        lines.append("  mean capture time " + ("-" if steps is None else f"{steps:.1f} steps ({steps * _DT_S:.1f} s)"))
+        return "\n".join(lines)
+
+    def write_json(self, path: str | Path) -> None:
+        data = self.summary() | {"per_episode": [asdict(e) for e in self.episodes]}
+        Path(path).write_text(json.dumps(data, indent=2) + "\n")
+
+
+def play_episode(env: PursuitEnv, controller, seed: int) -> tuple[str, int]:
+    """Play one episode to its end; return (outcome, steps)."""
+    obs, _ = env.reset(seed=seed)
+    while True:
+        obs, _, terminated, truncated, info = controller.step(env, obs)
+        if terminated or truncated:
+            return info["outcome"], info["step"]
+
+
+def _run_chunk(args: tuple[EnvSpec, ControllerSpec, int, list[int]]) -> list[EpisodeResult]:
+    env_spec, controller_spec, seed, episodes = args
+    env, controller = env_spec.build(), controller_spec.build()
+    return [EpisodeResult(k, *play_episode(env, controller, episode_seed(seed, k))) for k in episodes]
+
+
+def evaluate(
+    env_spec: EnvSpec,
+    controller_spec: ControllerSpec,
+    episodes: int,
+    seed: int = 0,
+    workers: int = 1,
+    progress: bool = False,
+) -> EvalResult:
+    """Play `episodes` episodes, in chunks spread over `workers` processes, with a progress bar."""
+    env, controller = env_spec.build(), controller_spec.build()
+    result = EvalResult(controller.name, env.arena.name, env.n, seed)
+    chunk = 10
+    jobs = [(env_spec, controller_spec, seed, list(range(i, min(i + chunk, episodes)))) for i in range(0, episodes, chunk)]
+    with tqdm(total=episodes, disable=not progress, unit="episode", dynamic_ncols=True) as bar:
+        if workers > 1:
+            with multiprocessing.get_context("spawn").Pool(workers) as pool:
+                parts = pool.imap(_run_chunk, jobs)
+                for part in parts:
+                    _collect(result, part, bar)
+        else:
+            for job in jobs:
+                _collect(result, _run_chunk(job), bar)
+    result.episodes.sort(key=lambda e: e.episode)
+    return result
+
+
+def _collect(result: EvalResult, part: list[EpisodeResult], bar: tqdm) -> None:
+    result.episodes.extend(part)
+    bar.update(len(part))
+    bar.set_postfix(success=f"{100 * result.rate('success'):.1f}%", refresh=False)

@@ -1,0 +1,116 @@
+"""The reference system's constants (spec sections 1-6), as typed, frozen data.
+
+Every number of the spec lives here once; the laws take what they need as arguments, so a
+study that changes a speed or a range builds its own instance instead of editing code.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+# Action table of DACOOP (spec section 3): a -> (ETAS[a // 8], LAMBDAS[a % 8]).
+ETAS = (0.0, 0.15, 0.3)
+LAMBDAS = (0.03, 0.10, 0.25, 0.50, 0.75, 1.0, 2.0, 3.0)
+N_ACTIONS = len(ETAS) * len(LAMBDAS)
+
+
+_ETA_OF_ACTION = np.repeat(ETAS, len(LAMBDAS))
+_LAMBDA_OF_ACTION = np.tile(LAMBDAS, len(ETAS))
+
+
+def action_parameters(actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(eta, lambda) arrays for DACOOP action indices 0..23."""
+    actions = np.asarray(actions, dtype=np.int64)
+    if actions.size and (actions.min() < 0 or actions.max() >= N_ACTIONS):
+        raise ValueError(f"actions must be in 0..{N_ACTIONS - 1}, got {actions.tolist()}")
+    return _ETA_OF_ACTION[actions], _LAMBDA_OF_ACTION[actions]
+
+
+def heading_table(n: int = N_ACTIONS) -> np.ndarray:
+    """(n, 2) unit headings evenly spread from +x, counter-clockwise (the D3QN baseline)."""
+    angles = 2.0 * math.pi * np.arange(n) / n
+    return np.stack([np.cos(angles), np.sin(angles)], axis=1)
+
+
+@dataclass(frozen=True)
+class WorldParams:
+    """Time, bodies and sensing (spec section 1)."""
+
+    dt_s: float = 0.1
+    max_steps: int = 1000
+    robot_radius_m: float = 0.1
+    pursuer_speed_mps: float = 0.3
+    evader_speed_mps: float = 0.4
+    capture_distance_m: float = 0.2
+    """Centre-to-centre capture distance before any pursuer has captured."""
+    capture_distance_after_first_m: float = 0.3
+    """Capture distance for the others once one pursuer has captured."""
+    sensing_range_m: float = 2.0
+    """Range within which a pursuer sees its teammates (the evader is always seen)."""
+    observation_scale_m: float = 5.0
+    """Lengths in observations are divided by this."""
+
+
+@dataclass(frozen=True)
+class ApfParams:
+    """Pursuer potential field and wall following (spec section 2)."""
+
+    influence_m: float = 0.8
+    """rho0: obstacles farther than this (centre distance) exert no force."""
+    robot_radius_m: float = 0.1
+    """Subtracted from the centre distance to get the surface distance s."""
+    teammate_gain: float = 0.5
+    """The constant attraction term of F_in."""
+    teammate_offset_m: float = 0.2
+    """Subtracted from d_ij in the repulsive part of F_in."""
+    sensing_range_m: float = 2.0
+    wall_follow_threshold: float = 1.0
+    """B: below this |F_in| wall following keeps the heading's side, else follows F_in."""
+
+
+@dataclass(frozen=True)
+class EvaderParams:
+    """The escape policy (spec section 6)."""
+
+    speed_mps: float = 0.4
+    sensitivity_range_m: float = 2.0
+    panic_threshold: float = 0.2
+    zigzag_clearance_m: float = 0.3
+    zigzag_min_steps: int = 10
+    zigzag_max_steps: int = 14
+    eta: float = 0.01
+    influence_m: float = 0.8
+    robot_radius_m: float = 0.1
+    switch_distance_m: float = 0.4
+    """Wall following may switch side when the nearest pursuer is this close."""
+    switch_gain: float = 1.5
+    wall_push_distance_m: float = 0.05
+    """Below this from an obstacle, wall following adds the repulsion back."""
+    slip_range_m: float = 0.5
+    slip_obstacle_distance_m: float = 0.3
+    slip_keep_clearance_m: float = 0.1
+    slip_margin_m: float = 0.2
+    """Subtracted from the pursuers' distance in the slip timing test."""
+    pursuer_speed_mps: float = 0.3
+
+
+@dataclass(frozen=True)
+class RewardParams:
+    """Per-step reward terms of a pursuer (spec section 5)."""
+
+    capture: float = 20.0
+    turn_penalty: float = -5.0
+    turn_threshold_rad: float = math.pi / 4
+    collision: float = -20.0
+    collision_distance_m: float = 0.10
+    near_obstacle: float = -2.0
+    near_obstacle_distance_m: float = 0.15
+    teammate_collision_distance_m: float = 0.2
+    gamma: float = 0.99
+    potential_levels: tuple[tuple[float, float], ...] = ((0.4, 15.0), (0.6, 10.0), (0.8, 5.0))
+    """(distance below which, Phi) from the nearest band out; Phi is 0 beyond the last."""
+    approach_gain_per_m: float = 5.0
+    """The D3QN baseline's extra reward per metre of approach (0 for DACOOP)."""

@@ -1,0 +1,27 @@
+"""Shared test helpers."""
+
+from __future__ import annotations
+
+import pytest
+
+from dacoop.arena import Arena
+
+
+def make_arena(obstacles=(), size=(3.6, 5.0), pursuer_region=((0.2, 3.4), (0.2, 0.8)),
+               evader_region=((0.2, 3.4), (4.2, 4.8)), default_pursuers=3, name="test") -> Arena:
+    """An arena built in code (non-square by default, so x/y swaps show)."""
+    return Arena.model_validate({
+        "name": name,
+        "size_m": list(size),
+        "obstacles": list(obstacles),
+        "spawn": {
+            "pursuers": {"x_m": list(pursuer_region[0]), "y_m": list(pursuer_region[1]), "row_spacing_m": 0.4},
+            "evader": {"x_m": list(evader_region[0]), "y_m": list(evader_region[1])},
+        },
+        "default_pursuers": default_pursuers,
+    })
+
+
+@pytest.fixture
+def empty_arena() -> Arena:
+    return make_arena()
