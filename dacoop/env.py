@@ -125,6 +125,7 @@ class PursuitEnv:
         evader: EvaderParams = EvaderParams(),
         reward: RewardParams = RewardParams(),
         substeps: int = 1,
+        backend=None,
     ):
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
@@ -136,7 +137,9 @@ class PursuitEnv:
         self.mode, self.action_space = mode, action_space
         self.world, self.apf, self.evader_params, self.reward_params = world, apf, evader, reward
         self._approach_gain = reward.approach_gain_per_m if action_space == "heading" else 0.0
-        self.physics = Physics(self.arena, self.n, world.robot_radius_m, substeps)
+        # The backend moves the robots: the pymunk arena by default, or anything with the same
+        # interface (positions, reset, place, step, nearest_obstacles), e.g. tracked real robots.
+        self.physics = backend if backend is not None else Physics(self.arena, self.n, world.robot_radius_m, substeps)
         self.observation_size = observation_size(self.n)
         self._rng = np.random.default_rng()
         self._others = ~np.eye(self.n, dtype=bool)
