@@ -5,6 +5,10 @@ from __future__ import annotations
 import argparse
 import sys
 
+# (eta, lambda) when not given: the APF example, and for the modified APF the best
+# initial pair of the 24 (scripts/sweep_apf.py, 60 episodes a pair, seed 100: 16.7 %).
+DEFAULT_PARAMETERS = {"apf": (0.15, 0.5), "modified-apf": (0.15, 0.25)}
+
 
 def _arena_check(args: argparse.Namespace) -> int:
     from dacoop.arena import check_files
@@ -16,13 +20,44 @@ def _eval(args: argparse.Namespace) -> int:
     from dacoop.controllers import ControllerSpec
     from dacoop.evaluate import EnvSpec, evaluate
 
-    controller = ControllerSpec(kind=args.controller, eta=args.eta, lam=args.lam, policy=args.policy)
+    eta, lam = DEFAULT_PARAMETERS.get(args.controller, (0.0, 0.0))
+    eta = eta if args.eta is None else args.eta
+    lam = lam if args.lam is None else args.lam
+    controller = ControllerSpec(kind=args.controller, eta=eta, lam=lam, policy=args.policy)
     env = EnvSpec(arena=args.arena, n_pursuers=args.pursuers, action_space=controller.action_space())
     result = evaluate(env, controller, args.episodes, seed=args.seed, workers=args.workers, progress=not args.quiet)
     print(result.format())
     if args.json:
         result.write_json(args.json)
         print(f"wrote {args.json}")
+    return 0
+
+
+def _train(args: argparse.Namespace) -> int:
+    import dataclasses
+    import json
+    from pathlib import Path
+
+    from dacoop.train import RECIPES, TrainConfig, train
+
+    if args.resume:
+        config = TrainConfig.from_dict(json.loads((Path(args.resume) / "config.json").read_text()))
+    else:
+        if not args.out:
+            raise ValueError("give --out RUN_FOLDER (or --resume RUN_FOLDER)")
+        recipe = RECIPES[args.recipe]
+        if args.episodes:
+            recipe = dataclasses.replace(recipe, episodes=args.episodes)
+        config = TrainConfig(out=args.out, arena=args.arena, n_pursuers=args.pursuers,
+                             action_space=args.action_space, seed=args.seed, recipe=recipe)
+    view = None
+    if args.view:
+        from dacoop.viewer.live import LiveView
+
+        view = LiveView(args.host, args.port)
+        print(f"viewer: {view.url}")
+    run = train(config, resume=bool(args.resume), progress=not args.quiet, view=view)
+    print(f"run finished: {run}")
     return 0
 
 
@@ -39,8 +74,8 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--controller", choices=("apf", "modified-apf", "policy"), default="policy",
                     help="pursuer controller (default: the learned policy given by --policy)")
     ev.add_argument("--policy", default="default", help="checkpoint path, or 'default' for the shipped DACOOP policy")
-    ev.add_argument("--eta", type=float, default=0.15, help="APF repulsion gain eta (apf, modified-apf)")
-    ev.add_argument("--lambda", dest="lam", type=float, default=0.5, help="APF teammate parameter lambda in m")
+    ev.add_argument("--eta", type=float, help="APF obstacle gain eta (apf: 0.15, modified-apf: 0.15)")
+    ev.add_argument("--lambda", dest="lam", type=float, help="APF teammate parameter lambda in m (apf: 0.5, modified-apf: 0.25)")
     ev.add_argument("--arena", default="training", help="shipped arena name or JSON file")
     ev.add_argument("--pursuers", type=int, default=None, help="number of pursuers (default: the arena's)")
     ev.add_argument("--episodes", type=int, default=1000)
@@ -49,6 +84,22 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--json", help="also write the numbers to this JSON file")
     ev.add_argument("--quiet", action="store_true", help="no progress bar")
     ev.set_defaults(run=_eval)
+
+    tr = sub.add_parser("train", help="train a DACOOP (or D3QN baseline) policy")
+    tr.add_argument("--arena", default="training")
+    tr.add_argument("--pursuers", type=int, default=3)
+    tr.add_argument("--recipe", choices=("fast", "paper"), default="fast")
+    tr.add_argument("--action-space", choices=("dacoop", "heading"), default="dacoop",
+                    help="dacoop: (eta, lambda) pairs; heading: the paper's D3QN baseline")
+    tr.add_argument("--episodes", type=int, help="override the recipe's number of episodes")
+    tr.add_argument("--out", help="run folder (created)")
+    tr.add_argument("--resume", metavar="RUN", help="continue the run in this folder")
+    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--view", action="store_true", help="watch the episodes in the browser viewer")
+    tr.add_argument("--host", default="127.0.0.1")
+    tr.add_argument("--port", type=int, default=8080)
+    tr.add_argument("--quiet", action="store_true", help="no progress bar")
+    tr.set_defaults(run=_train)
     return parser
 
 

@@ -1,0 +1,374 @@
+"""Training: D3QN with prioritised replay, one network shared by all pursuers (spec section 7).
+
+The whole loop reads top to bottom in ``train``: seeding, environments, network, replay,
+then episodes. Two recipes:
+
+- ``paper``: the authors' settings: one environment, a 1e6 replay that must fill before
+  learning starts, 1000 updates after each episode, epsilon 1 -> 0.01 over 4000 of 8000
+  episodes, 1-step targets.
+- ``fast`` (the default): four environments stepped together (one batched forward pass
+  for all their pursuers), learning from 20,000 transitions on, one update per step of the
+  four environments instead of 1000 per episode, 3-step returns, epsilon decayed over the
+  first 1500 of 6000 episodes. docs/results.md measures which of these choices matter.
+
+A run folder holds ``config.json`` (everything needed to rerun it), ``metrics.jsonl`` (one
+line per episode, plus one per evaluation), ``checkpoints/epNNNNNN.pt`` (policy files every
+500 episodes, each evaluated greedily as training goes), ``best.pt``, and ``state/`` (what
+``--resume`` needs). The resume state is written atomically every ``state_every`` episodes at
+a point where no episode is in flight (environments that finish wait for the others), so a
+resumed run continues exactly as the uninterrupted one would have: a kill loses the
+episodes since the last state save, never the run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from dacoop.env import PursuitEnv
+from dacoop.evaluate import EnvSpec, episode_seed, play_episode
+from dacoop.learner import D3QNLearner
+from dacoop.policy import Policy, PolicyController, PolicyMetadata, QNetwork, save_checkpoint
+from dacoop.replay import PrioritizedReplay, atomic_file
+
+
+ACT_REFRESH_UPDATES = 20
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """Learner settings; every field is saved in the run's config.json."""
+
+    name: str
+    episodes: int
+    """Training episodes in all."""
+    n_envs: int
+    """Environments stepped together (one forward pass for all their pursuers)."""
+    replay_capacity: int
+    learning_starts: int
+    """Transitions in the replay before the first update."""
+    updates_per_episode: int
+    """Updates after each finished episode (the paper's schedule); 0 to use updates_per_step."""
+    updates_per_step: float
+    """Updates after each step of all environments together (may be fractional)."""
+    n_step: int
+    epsilon_decay_episodes: int
+    epsilon_start: float = 1.0
+    epsilon_end: float = 0.01
+    batch_size: int = 128
+    lr: float = 3e-4
+    gamma: float = 0.99
+    target_every: int = 200
+    alpha: float = 0.6
+    beta_start: float = 0.4
+    beta_end: float = 1.0
+    reward_clip: float = 10.0
+    """Rewards are divided by the running std of all rewards seen and clipped to +-this."""
+
+
+RECIPES = {
+    "paper": Recipe("paper", episodes=8000, n_envs=1, replay_capacity=1_000_000, learning_starts=1_000_000,
+                    updates_per_episode=1000, updates_per_step=0.0, n_step=1, epsilon_decay_episodes=4000),
+    "fast": Recipe("fast", episodes=6000, n_envs=4, replay_capacity=300_000, learning_starts=20_000,
+                   updates_per_episode=0, updates_per_step=1.0, n_step=3, epsilon_decay_episodes=1500,
+                   epsilon_end=0.02),
+}
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    out: str
+    arena: str = "training"
+    n_pursuers: int = 3
+    action_space: str = "dacoop"
+    seed: int = 0
+    recipe: Recipe = RECIPES["fast"]
+    checkpoint_every: int = 500
+    state_every: int = 100
+    eval_episodes: int = 100
+    """Greedy evaluation episodes for each checkpoint (seed 1_000_000 + seed: not trained on)."""
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> TrainConfig:
+        return cls(**{**data, "recipe": Recipe(**data["recipe"])})
+
+
+class RunningStd:
+    """Standard deviation of every value seen so far (Chan et al.'s parallel update)."""
+
+    def __init__(self):
+        self.count, self.mean, self.m2 = 0, 0.0, 0.0
+
+    def update(self, values: np.ndarray) -> None:
+        n = len(values)
+        if n == 0:
+            return
+        mean = float(values.mean())
+        m2 = float(((values - mean) ** 2).sum())
+        total = self.count + n
+        delta = mean - self.mean
+        self.mean += delta * n / total
+        self.m2 += m2 + delta * delta * self.count * n / total
+        self.count = total
+
+    @property
+    def std(self) -> float:
+        return math.sqrt(self.m2 / self.count) if self.count > 1 and self.m2 > 0 else 1.0
+
+
+class NStep:
+    """Per-pursuer windows turning 1-step transitions into n-step ones.
+
+    A window emits (s_t, a_t, sum_k gamma^k r_{t+k}, s_{t+n}, done) once it holds n steps,
+    or at once when the pursuer captures (done: no bootstrap). Windows cut by a time-out are
+    dropped, since their bootstrap would need a discount other than gamma^n.
+    """
+
+    def __init__(self, n: int, gamma: float):
+        self.n, self.gamma = n, gamma
+        self.windows: dict[tuple[int, int], deque] = {}
+
+    def add(self, key, obs, action, reward, next_obs, done) -> list[tuple]:
+        window = self.windows.setdefault(key, deque())
+        window.append((obs, action, reward))
+        out = []
+        if done:
+            while window:
+                out.append(self._emit(window, next_obs, 1.0))
+                window.popleft()
+        elif len(window) == self.n:
+            out.append(self._emit(window, next_obs, 0.0))
+            window.popleft()
+        return out
+
+    def _emit(self, window, next_obs, done) -> tuple:
+        ret = sum(r * self.gamma**k for k, (_, _, r) in enumerate(window))
+        obs, action, _ = window[0]
+        return obs, action, ret, next_obs, done
+
+    def drop(self, env: int) -> None:
+        for key in [k for k in self.windows if k[0] == env]:
+            del self.windows[key]
+
+
+def linear(start: float, end: float, fraction: float) -> float:
+    return start + (end - start) * min(1.0, max(0.0, fraction))
+
+
+def _metadata(config: TrainConfig, episodes: int, success: float | None) -> PolicyMetadata:
+    return PolicyMetadata.create(config.action_space, config.arena, config.n_pursuers,
+                                 config.recipe.name, episodes, success)
+
+
+def evaluate_policy(policy: Policy, config: TrainConfig, episodes: int, seed: int) -> dict:
+    """Greedy success rate of a policy over fixed evaluation episodes."""
+    env = EnvSpec(config.arena, config.n_pursuers, "eval", config.action_space).build()
+    controller = PolicyController(policy)
+    outcomes, steps = [], []
+    for k in range(episodes):
+        outcome, n = play_episode(env, controller, episode_seed(seed, k))
+        outcomes.append(outcome)
+        steps.append(n)
+    success = [s for o, s in zip(outcomes, steps) if o == "success"]
+    return {"success": outcomes.count("success") / episodes, "collision": outcomes.count("collision") / episodes,
+            "timeout": outcomes.count("timeout") / episodes, "mean_capture_steps": float(np.mean(success)) if success else None}
+
+
+class _State:
+    """Counters and generators that the resume state saves."""
+
+    def __init__(self, seed: int):
+        self.episodes = 0
+        self.env_steps = 0
+        self.rng = np.random.default_rng(seed)
+        self.reward_std = RunningStd()
+        self.update_credit = 0.0
+        self.best_success = -1.0
+        self.wall_s = 0.0
+
+    def to_dict(self) -> dict:
+        return {"episodes": self.episodes, "env_steps": self.env_steps, "rng": self.rng.bit_generator.state,
+                "reward_std": vars(self.reward_std), "update_credit": self.update_credit,
+                "best_success": self.best_success, "wall_s": self.wall_s}
+
+    def load(self, data: dict) -> None:
+        self.episodes, self.env_steps = data["episodes"], data["env_steps"]
+        self.rng.bit_generator.state = data["rng"]
+        vars(self.reward_std).update(data["reward_std"])
+        self.update_credit, self.best_success, self.wall_s = data["update_credit"], data["best_success"], data["wall_s"]
+
+
+def _save_state(run: Path, state: _State, learner: D3QNLearner, replay: PrioritizedReplay) -> None:
+    folder = run / "state"
+    folder.mkdir(exist_ok=True)
+    replay.save(folder / "replay.npz")
+    with atomic_file(folder / "learner.pt") as f:
+        torch.save(learner.state_dict(), f)
+    # Written last: a state whose loop.json exists is complete.
+    with atomic_file(folder / "loop.json") as f:
+        f.write(json.dumps(state.to_dict()).encode())
+
+
+def train(config: TrainConfig, resume: bool = False, progress: bool = True, view=None,
+          stop_after_episodes: int | None = None) -> Path:
+    """Run (or resume) a training run; returns its folder.
+
+    view: an optional live viewer (dacoop.viewer.LiveView) that follows environment 0.
+    stop_after_episodes: stop cleanly once this many episodes are done (for tests).
+    """
+    recipe = config.recipe
+    run = Path(config.out)
+    torch.manual_seed(config.seed)
+    torch.set_num_threads(1)
+    if resume:
+        saved = TrainConfig.from_dict(json.loads((run / "config.json").read_text()))
+        if saved != config:
+            raise ValueError(f"{run}: resume with the run's own configuration (config.json), not a new one")
+    else:
+        if (run / "config.json").exists():
+            raise ValueError(f"{run} already holds a run; use --resume {run} or another --out")
+        (run / "checkpoints").mkdir(parents=True, exist_ok=True)
+        (run / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
+
+    envs = [PursuitEnv(config.arena, config.n_pursuers, mode="train", action_space=config.action_space)
+            for _ in range(recipe.n_envs)]
+    n = envs[0].n
+    learner = D3QNLearner(QNetwork(), lr=recipe.lr, gamma=recipe.gamma, target_every=recipe.target_every,
+                          n_step=recipe.n_step)
+    replay = PrioritizedReplay(envs[0].observation_size, recipe.replay_capacity, alpha=recipe.alpha)
+    state = _State(config.seed)
+    if resume and (run / "state" / "loop.json").exists():
+        state.load(json.loads((run / "state" / "loop.json").read_text()))
+        learner.load_state_dict(torch.load(run / "state" / "learner.pt", weights_only=False))
+        replay = PrioritizedReplay.load(run / "state" / "replay.npz")
+    policy = Policy(learner.online, _metadata(config, state.episodes, None))
+    nstep = NStep(recipe.n_step, recipe.gamma)
+    metrics = _open_metrics(run / "metrics.jsonl", state.episodes)
+
+    def start(e: int) -> np.ndarray:
+        obs, _ = envs[e].reset(seed=int(state.rng.integers(2**63)))
+        nstep.drop(e)
+        return obs
+
+    def learn(count: int) -> None:
+        nonlocal loss
+        beta = linear(recipe.beta_start, recipe.beta_end, state.episodes / recipe.episodes)
+        for _ in range(count):
+            indices, batch, weights = replay.sample(recipe.batch_size, beta, state.rng)
+            td, loss = learner.update(batch, weights)
+            replay.update_priorities(indices, td)
+            # The acting copy of the weights lags by up to ACT_REFRESH_UPDATES: copying them
+            # costs more than an update.
+            if learner.updates % ACT_REFRESH_UPDATES == 0:
+                policy.refresh()
+
+    goal = recipe.episodes if stop_after_episodes is None else min(recipe.episodes, stop_after_episodes)
+    recent: deque = deque(maxlen=100)
+    loss, last_t, last_updates = float("nan"), time.perf_counter(), learner.updates
+    session_start, wall_at_start = time.perf_counter(), state.wall_s
+    bar = tqdm(total=recipe.episodes, initial=state.episodes, disable=not progress, unit="ep", dynamic_ncols=True)
+    obs: list = [None] * recipe.n_envs
+    while state.episodes < goal:
+        # A block of episodes ends with every environment at an episode boundary, where the
+        # resume state is saved: environments that finish late in a block wait for the others.
+        block_end = min(goal, (state.episodes // config.state_every + 1) * config.state_every)
+        running = [e < block_end - state.episodes for e in range(recipe.n_envs)]
+        for e in range(recipe.n_envs):
+            if running[e]:
+                obs[e] = start(e)
+        in_flight = sum(running)
+        while in_flight:
+            epsilon = linear(recipe.epsilon_start, recipe.epsilon_end, state.episodes / recipe.epsilon_decay_episodes)
+            live = [e for e in range(recipe.n_envs) if running[e]]
+            actions = policy.act(np.concatenate([obs[e] for e in live]), epsilon, state.rng)
+            rows = []
+            for k, e in enumerate(live):
+                a = actions[k * n:(k + 1) * n]
+                next_obs, rewards, terminated, truncated, info = envs[e].step(a)
+                if view is not None and e == live[0] and view.wants_frame():
+                    view.publish(envs[e].snapshot(), f"training: episode {state.episodes + 1}, epsilon {epsilon:.2f}")
+                acted = np.flatnonzero(info["active"])
+                state.reward_std.update(rewards[acted])
+                scaled = np.clip(rewards / state.reward_std.std, -recipe.reward_clip, recipe.reward_clip)
+                for i in acted:
+                    rows += nstep.add((e, i), obs[e][i], a[i], scaled[i], next_obs[i], info["newly_captured"][i])
+                obs[e] = next_obs
+                state.env_steps += 1
+                if not (terminated or truncated):
+                    continue
+                state.episodes += 1
+                in_flight -= 1
+                recent.append(info["outcome"] == "success")
+                metrics.write(json.dumps({
+                    "episode": state.episodes, "outcome": info["outcome"], "steps": info["step"],
+                    "epsilon": round(epsilon, 4), "loss": None if math.isnan(loss) else round(loss, 5),
+                    "updates": learner.updates, "replay": len(replay),
+                    "wall_s": round(wall_at_start + time.perf_counter() - session_start, 1)}) + "\n")
+                bar.update(1)
+                if recipe.updates_per_episode and len(replay) >= recipe.learning_starts:
+                    learn(recipe.updates_per_episode)
+                if state.episodes % config.checkpoint_every == 0:
+                    state.wall_s = wall_at_start + time.perf_counter() - session_start
+                    _checkpoint(run, config, policy, state, metrics)
+                if state.episodes + in_flight < block_end:
+                    obs[e] = start(e)
+                    in_flight += 1
+                else:
+                    running[e] = False
+            if rows:
+                o, a, r, o2, d = zip(*rows)
+                replay.add_batch(np.array(o), np.array(a), np.array(r, dtype=np.float32), np.array(o2),
+                                 np.array(d, dtype=np.float32))
+            if recipe.updates_per_step and len(replay) >= recipe.learning_starts:
+                state.update_credit += recipe.updates_per_step
+                count = int(state.update_credit)
+                state.update_credit -= count
+                learn(count)
+            now = time.perf_counter()
+            if now - last_t > 2.0:
+                bar.set_postfix(success=f"{100 * np.mean(recent):.0f}%" if recent else "-", eps=f"{epsilon:.2f}",
+                                loss=f"{loss:.3f}", upd_s=f"{(learner.updates - last_updates) / (now - last_t):.0f}",
+                                refresh=False)
+                last_t, last_updates = now, learner.updates
+        state.wall_s = wall_at_start + time.perf_counter() - session_start
+        metrics.flush()
+        _save_state(run, state, learner, replay)
+    save_checkpoint(run / "last.pt", learner.online, _metadata(config, state.episodes, None))
+    bar.close()
+    metrics.close()
+    return run
+
+
+def _checkpoint(run: Path, config: TrainConfig, policy: Policy, state: _State, metrics) -> None:
+    result = evaluate_policy(policy, config, config.eval_episodes, 1_000_000 + config.seed) if config.eval_episodes else {}
+    success = result.get("success")
+    path = run / "checkpoints" / f"ep{state.episodes:06d}.pt"
+    save_checkpoint(path, policy.network, _metadata(config, state.episodes, success))
+    metrics.write(json.dumps({"checkpoint": path.name, "episode": state.episodes, "eval": result,
+                              "wall_s": round(state.wall_s, 1)}) + "\n")
+    metrics.flush()
+    if success is not None and success > state.best_success:
+        state.best_success = success
+        save_checkpoint(run / "best.pt", policy.network, _metadata(config, state.episodes, success))
+
+
+def _open_metrics(path: Path, episodes: int):
+    """The metrics file for appending, without lines past `episodes` (a killed run's tail,
+    which the resumed run plays again)."""
+    if path.exists():
+        kept = [line for line in path.read_text().splitlines(keepends=True)
+                if line.endswith("\n") and json.loads(line).get("episode", 0) <= episodes]
+        path.write_text("".join(kept))
+    return open(path, "a")
