@@ -173,3 +173,29 @@ def test_same_seed_same_actions_bit_identical_and_seeds_differ():
 def test_too_many_pursuers_for_the_row():
     with pytest.raises(ValueError, match="pursuers"):
         PursuitEnv("training", n_pursuers=12)
+
+
+def test_two_obstacles_in_range_the_nearest_one_pushes():
+    # Pursuer at (1.0, 1.5) between a box top 0.3 m below (centre distance) and a circle 0.6 m right.
+    arena = make_arena([{"type": "box", "x_m": [0.5, 1.5], "y_m": [1.0, 1.2]},
+                        {"type": "circle", "center_m": [1.8, 1.5], "radius_m": 0.2}])
+    env = PursuitEnv(arena, n_pursuers=1)
+    env.reset(seed=0, options={"pursuers": [[1.0, 1.5]], "evader": [1.0, 4.5]})
+    env.step(np.array([8]), {"evader": STILL})  # eta 0.15, lambda 0.03
+    snap = env.snapshot()
+    # The decision used the box's nearest point (1.0, 1.2): F_r = 0.15 (1/0.2 - 1/0.8) / 0.2^2 = 14.0625, straight up.
+    np.testing.assert_allclose(snap.F_r[0], [0.0, 14.0625], atol=1e-9)
+
+
+def test_captured_teammate_repels_as_an_obstacle():
+    env = PursuitEnv(make_arena(), n_pursuers=2)
+    env.reset(seed=0, options={"pursuers": [[1.8, 2.28], [2.3, 2.28]], "evader": [1.8, 2.5]})
+    env.step(np.zeros(2, dtype=int), {0: (0, 1), 1: STILL, "evader": STILL})  # pursuer 0 captures
+    env.step(np.array([0, 16]), {0: STILL, "evader": STILL})  # pursuer 1: eta 0.3
+    snap = env.snapshot()
+    # Pursuer 1 was 0.5 m right of the captured pursuer at (1.8, 2.31) (less its small y offset):
+    # F_r points away from it, along +x mostly, with magnitude 0.3 (1/s - 1/0.8) / s^2, s = d - 0.1.
+    d = np.hypot(0.5, 0.03)
+    s = d - 0.1
+    expected = 0.3 * (1 / s - 1 / 0.8) / s**2 * np.array([0.5, -0.03]) / d
+    np.testing.assert_allclose(snap.F_r[1], expected, rtol=1e-6)
