@@ -1,0 +1,101 @@
+"""Cost of one learning update and of one acting forward pass.
+
+An update is what training does 1000 times after each episode: sample 128 transitions from
+a full replay of 1e6 three-pursuer transitions (width 9), forward and backward through the
+online and target networks, an Adam step, and the priority update. Acting is one forward
+pass for the 3 pursuers, through torch and through the numpy copy of the weights.
+
+    python benchmarks/learner_speed.py [--updates 2000] [--threads 1]
+
+The last line is `ms_per_update X`, X the fastest of 10 blocks of updates (the line before
+it gives their mean).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+from dacoop.learner import D3QNLearner
+from dacoop.observation import observation_size
+from dacoop.policy import Policy, PolicyMetadata
+from dacoop.replay import PrioritizedReplay
+
+BATCH = 128
+CAPACITY = 1_000_000
+N_PURSUERS = 3
+
+
+def full_replay(rng: np.random.Generator) -> PrioritizedReplay:
+    width = observation_size(N_PURSUERS)
+    replay = PrioritizedReplay(width, CAPACITY)
+    replay.add_batch(
+        rng.random((CAPACITY, width), dtype=np.float32),
+        rng.integers(0, 24, CAPACITY),
+        rng.random(CAPACITY, dtype=np.float32),
+        rng.random((CAPACITY, width), dtype=np.float32),
+        rng.random(CAPACITY) < 0.01,
+    )
+    # Spread-out priorities, as after some training, rather than all equal.
+    replay.update_priorities(np.arange(CAPACITY), rng.exponential(size=CAPACITY))
+    return replay
+
+
+def microseconds(fn, repeats: int) -> float:
+    """Best of five timings of repeats calls, in microseconds per call."""
+    best = float("inf")
+    for _ in range(5):
+        start = time.perf_counter()
+        for _ in range(repeats):
+            fn()
+        best = min(best, time.perf_counter() - start)
+    return best / repeats * 1e6
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--updates", type=int, default=2000, help="timed updates")
+    parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+
+    replay = full_replay(rng)
+    learner = D3QNLearner()
+    obs3 = replay.obs[:N_PURSUERS].copy()
+    metadata = PolicyMetadata.create("dacoop", "bench", N_PURSUERS, "bench", 0)
+    for backend in ("torch", "numpy"):
+        policy = Policy(learner.online, metadata, backend)
+        print(f"act_us_{backend} {microseconds(lambda: policy.act(obs3), 2000):.1f}")
+
+    indices, batch, weights = replay.sample(BATCH, 0.4, rng)
+    td, _ = learner.update(batch, weights)
+    print(f"sample_us {microseconds(lambda: replay.sample(BATCH, 0.4, rng), 500):.1f}")
+    print(f"learner_update_us {microseconds(lambda: learner.update(batch, weights), 200):.1f}")
+    print(f"priority_update_us {microseconds(lambda: replay.update_priorities(indices, td), 500):.1f}")
+
+    def one_update() -> None:
+        indices, batch, weights = replay.sample(BATCH, 0.4, rng)
+        td, _ = learner.update(batch, weights)
+        replay.update_priorities(indices, td)
+
+    for _ in range(100):  # warm-up
+        one_update()
+    # Blocks of updates: on a shared machine the fastest block is the cost of the code,
+    # the mean also pays for whoever else is running.
+    blocks = []
+    for _ in range(10):
+        start = time.perf_counter()
+        for _ in range(args.updates // 10):
+            one_update()
+        blocks.append((time.perf_counter() - start) / (args.updates // 10) * 1e3)
+    print(f"threads {torch.get_num_threads()}, {args.updates} full updates in 10 blocks")
+    print(f"ms_per_update_mean {np.mean(blocks):.3f}")
+    print(f"ms_per_update {min(blocks):.3f}")
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,318 @@
+"""The D3QN update (spec section 7): double DQN targets, importance-weighted squared TD loss,
+Adam, and a target network copied every target_every updates.
+
+    >>> learner = D3QNLearner()
+    >>> indices, batch, weights = replay.sample(128, beta, rng)
+    >>> td_errors, loss = learner.update(batch, weights)
+    >>> replay.update_priorities(indices, td_errors)
+
+Speed. A batch of 128 is small enough that per-call overhead, not arithmetic, dominates
+a CPU update, so the update is written out by hand rather than through autograd: each
+network's parameters live in one flat buffer (the QNetwork modules' parameters are views
+of it), the gradient of this one loss is computed layer by layer into a flat gradient
+buffer, and Adam is five tensor operations on the flat buffers. The online network runs
+on s and s' in one pass, as only the s rows are differentiated. tests/test_learner.py
+checks the gradient against autograd through QNetwork.forward, the definition, and the
+Adam step against torch.optim.Adam.
+
+Call torch.set_num_threads(1) before training on a CPU: more threads only slow batches
+this small, and on a busy machine a thread waiting for a core stalls every operation.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from dacoop.observation import N_LOCAL, SLOT_SIZE
+from dacoop.policy import HEAD_HIDDEN, QNetwork, dueling_combine, teammate_count
+from dacoop.replay import Batch
+
+ADAM_BETAS = (0.9, 0.999)
+ADAM_EPS = 1e-8
+
+
+def double_dqn_target(
+    rewards: torch.Tensor,
+    dones: torch.Tensor,
+    next_q_online: torch.Tensor,
+    next_q_target: torch.Tensor,
+    discount: float,
+) -> torch.Tensor:
+    """r + discount (1 - done) Q_target(s', argmax_a Q_online(s', a)), shape (B,).
+
+    The online network picks the next action and the target network values it, which
+    removes the max operator's upward bias. done is 1 for a capture only: a time-out is
+    not terminal, so it still bootstraps.
+    """
+    best = next_q_online.argmax(dim=1, keepdim=True)
+    return rewards + discount * (1.0 - dones) * next_q_target.gather(1, best).squeeze(1)
+
+
+def _parameter_order(network: QNetwork) -> list[tuple[str, torch.nn.Parameter]]:
+    """The network's parameters in flat-buffer order: both heads' first layers adjacent
+    (weights, then biases), so together they are one contiguous Linear(128, 128)."""
+    named = dict(network.named_parameters())
+    order = [
+        "teammate.weight", "teammate.bias", "trunk.weight", "trunk.bias",
+        "advantage.0.weight", "value.0.weight", "advantage.0.bias", "value.0.bias",
+        "advantage.2.weight", "advantage.2.bias", "value.2.weight", "value.2.bias",
+    ]  # fmt: skip
+    return [(name, named[name]) for name in order]
+
+
+@dataclass(frozen=True)
+class _Layers:
+    """Views of a flat buffer (parameters or their gradient) as the network's layers."""
+
+    teammate_w: torch.Tensor
+    teammate_b: torch.Tensor
+    trunk_w: torch.Tensor
+    trunk_b: torch.Tensor
+    head_w: torch.Tensor
+    """(128, 128): rows 0-63 the advantage stream's first layer, rows 64-127 the value's."""
+    head_b: torch.Tensor
+    advantage_w: torch.Tensor
+    advantage_b: torch.Tensor
+    value_w: torch.Tensor
+    value_b: torch.Tensor
+
+    @classmethod
+    def of(cls, flat: torch.Tensor, network: QNetwork) -> tuple[_Layers, dict[str, torch.Tensor]]:
+        """The layers and the named parameter-shaped views of flat, laid out for network."""
+        views, offsets, offset = {}, {}, 0
+        for name, p in _parameter_order(network):
+            views[name], offsets[name] = flat[offset : offset + p.numel()].view(p.shape), offset
+            offset += p.numel()
+        # Both heads' first layers as one (128, in) weight and (128,) bias.
+        head_w = flat[offsets["advantage.0.weight"] : offsets["advantage.0.bias"]].view(2 * HEAD_HIDDEN, -1)
+        head_b = flat[offsets["advantage.0.bias"] : offsets["advantage.2.weight"]]
+        layers = cls(
+            views["teammate.weight"], views["teammate.bias"], views["trunk.weight"], views["trunk.bias"],
+            head_w, head_b, views["advantage.2.weight"], views["advantage.2.bias"],
+            views["value.2.weight"], views["value.2.bias"],
+        )  # fmt: skip
+        return layers, views
+
+
+def _flatten(network: QNetwork) -> tuple[torch.Tensor, _Layers]:
+    """Move the network's parameters into one flat buffer; its Parameters become views of it."""
+    order = _parameter_order(network)
+    flat = torch.empty(sum(p.numel() for _, p in order), device=order[0][1].device)
+    layers, views = _Layers.of(flat, network)
+    with torch.no_grad():
+        for name, p in order:
+            views[name].copy_(p)
+            p.data = views[name]
+    return flat, layers
+
+
+@dataclass
+class _Activations:
+    """What the backward pass needs from the forward pass over the first rows."""
+
+    slots: torch.Tensor
+    teammate: torch.Tensor
+    trunk_in: torch.Tensor
+    trunk: torch.Tensor
+    head: torch.Tensor
+
+
+def _forward(p: _Layers, obs: torch.Tensor) -> tuple[torch.Tensor, _Activations]:
+    """QNetwork.forward, step by step, keeping the activations."""
+    n, width = obs.shape
+    k = teammate_count(width)
+    slots = obs[:, N_LOCAL:].reshape(n * k, SLOT_SIZE)
+    teammate = torch.relu(torch.addmm(p.teammate_b, slots, p.teammate_w.t()))
+    if k:
+        features = teammate.view(n, k, -1).sum(dim=1).mul_(1.0 / k)
+    else:
+        features = obs.new_zeros(n, p.teammate_b.numel())
+    trunk_in = torch.cat([obs[:, :N_LOCAL], features], dim=1)
+    trunk = torch.relu(torch.addmm(p.trunk_b, trunk_in, p.trunk_w.t()))
+    head = torch.relu(torch.addmm(p.head_b, trunk, p.head_w.t()))
+    advantage = torch.addmm(p.advantage_b, head[:, :HEAD_HIDDEN], p.advantage_w.t())
+    value = torch.addmm(p.value_b, head[:, HEAD_HIDDEN:], p.value_w.t())
+    return dueling_combine(value, advantage), _Activations(slots, teammate, trunk_in, trunk, head)
+
+
+def _backward(
+    p: _Layers, grad: _Layers, act: _Activations, n: int, d_advantage: torch.Tensor, d_value: torch.Tensor
+) -> None:
+    """Write d loss / d parameters into grad, given d loss / d (advantage, value) for the
+    first n rows of the forward pass behind act."""
+    head, trunk, trunk_in = act.head[:n], act.trunk[:n], act.trunk_in[:n]
+    torch.mm(d_advantage.t(), head[:, :HEAD_HIDDEN], out=grad.advantage_w)
+    torch.sum(d_advantage, dim=0, out=grad.advantage_b)
+    torch.mm(d_value.t(), head[:, HEAD_HIDDEN:], out=grad.value_w)
+    torch.sum(d_value, dim=0, out=grad.value_b)
+    d_head = torch.cat([d_advantage @ p.advantage_w, d_value @ p.value_w], dim=1)
+    d_head.mul_(torch.sign(head))  # ReLU's slope, from its output h >= 0, is sign(h)
+    torch.mm(d_head.t(), trunk, out=grad.head_w)
+    torch.sum(d_head, dim=0, out=grad.head_b)
+    d_trunk = d_head @ p.head_w
+    d_trunk.mul_(torch.sign(trunk))
+    torch.mm(d_trunk.t(), trunk_in, out=grad.trunk_w)
+    torch.sum(d_trunk, dim=0, out=grad.trunk_b)
+    k = len(act.slots) // len(act.trunk)
+    if k == 0:
+        grad.teammate_w.zero_()
+        grad.teammate_b.zero_()
+        return
+    # The mean spreads each feature's gradient equally over the k slots.
+    d_features = (d_trunk @ p.trunk_w[:, N_LOCAL:]).mul_(1.0 / k)
+    teammate = act.teammate[: n * k].view(n, k, -1)
+    d_teammate = (d_features.unsqueeze(1) * torch.sign(teammate)).view(n * k, -1)
+    torch.mm(d_teammate.t(), act.slots[: n * k], out=grad.teammate_w)
+    torch.sum(d_teammate, dim=0, out=grad.teammate_b)
+
+
+class _Adam:
+    """Adam on one flat buffer, step for step what torch.optim.Adam (defaults) computes.
+
+    The second moment is kept at least SQ_FLOOR: sqrt of zero or of a denormal runs some
+    20 times slower than of a normal number on x86, and a parameter whose gradient stays
+    zero (a dead ReLU unit) would otherwise decay there. sqrt(SQ_FLOOR) is 1e-15, far
+    below eps, so the step is unchanged at float32 precision.
+    """
+
+    SQ_FLOOR = 1e-30
+
+    def __init__(self, flat: torch.Tensor, lr: float):
+        self.flat = flat
+        self.lr = lr
+        self.exp_avg = torch.zeros_like(flat)
+        self.exp_avg_sq = torch.zeros_like(flat)
+        self.steps = 0
+
+    def step(self, grad: torch.Tensor) -> None:
+        beta1, beta2 = ADAM_BETAS
+        self.steps += 1
+        self.exp_avg.lerp_(grad, 1.0 - beta1)
+        self.exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1.0 - beta2).clamp_min_(self.SQ_FLOOR)
+        bias_correction1 = 1.0 - beta1**self.steps
+        bias_correction2_sqrt = math.sqrt(1.0 - beta2**self.steps)
+        denom = self.exp_avg_sq.sqrt().div_(bias_correction2_sqrt).add_(ADAM_EPS)
+        self.flat.addcdiv_(self.exp_avg, denom, value=-self.lr / bias_correction1)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"exp_avg": self.exp_avg.clone(), "exp_avg_sq": self.exp_avg_sq.clone(), "steps": self.steps}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.exp_avg.copy_(state["exp_avg"])
+        self.exp_avg_sq.copy_(state["exp_avg_sq"])
+        self.steps = int(state["steps"])
+
+
+class D3QNLearner:
+    """Online and target Q-networks, Adam, and the update counter.
+
+    network gives the starting weights (a fresh QNetwork by default); the learner takes it
+    over: its parameters become views of the learner's flat buffer, so it always shows the
+    current online weights (Policy(learner.online, ...).refresh() after updates).
+
+    With n_step > 1 the batch's rewards must be discounted n-step returns and its next_obs
+    the observation n steps later; the bootstrap is then discounted by gamma ** n_step.
+    """
+
+    def __init__(
+        self,
+        network: QNetwork | None = None,
+        lr: float = 3e-4,
+        gamma: float = 0.99,
+        target_every: int = 200,
+        n_step: int = 1,
+        device: str | torch.device = "cpu",
+    ):
+        if target_every < 1 or n_step < 1:
+            raise ValueError(f"target_every and n_step must be >= 1, got {target_every}, {n_step}")
+        if network is not None and not isinstance(network, QNetwork):
+            raise TypeError(
+                f"network must be a QNetwork (its gradient is written out here), got {type(network).__name__}"
+            )
+        self.device = torch.device(device)
+        self.online = (network if network is not None else QNetwork()).to(self.device)
+        self.target = QNetwork(self.online.n_actions).to(self.device).requires_grad_(False)
+        self._flat, self._layers = _flatten(self.online)
+        self._target_flat, self._target_layers = _flatten(self.target)
+        self._target_flat.copy_(self._flat)
+        self._grad = torch.zeros_like(self._flat)
+        self._grad_layers, self._grad_views = _Layers.of(self._grad, self.online)
+        self._adam = _Adam(self._flat, lr)
+        n_actions = self.online.n_actions
+        # d Q_a / d A_j = [a == j] - 1 / n_actions (the dueling mean), one row per action a.
+        self._centred_onehot = torch.eye(n_actions, device=self.device) - 1.0 / n_actions
+        self.lr = lr
+        self.gamma = gamma
+        self.n_step = n_step
+        self.discount = gamma**n_step
+        self.target_every = target_every
+        self.updates = 0
+        """Gradient steps taken so far."""
+
+    def _tensor(self, a: np.ndarray, dtype: np.dtype) -> torch.Tensor:
+        return torch.from_numpy(np.ascontiguousarray(a, dtype=dtype)).to(self.device)
+
+    @torch.no_grad()
+    def compute_gradients(self, batch: Batch, weights: np.ndarray) -> tuple[np.ndarray, float]:
+        """TD errors (B,) float32 and loss of a batch; leaves d loss / d parameters in gradients()."""
+        obs = self._tensor(batch.obs, np.float32)
+        next_obs = self._tensor(batch.next_obs, np.float32)
+        actions = self._tensor(batch.actions, np.int64)
+        rewards = self._tensor(batch.rewards, np.float32)
+        dones = self._tensor(batch.dones, np.float32)
+        w = self._tensor(weights, np.float32)
+        n = len(obs)
+        # One online pass over s and s': only the s rows are differentiated below.
+        q_online, act = _forward(self._layers, torch.cat([obs, next_obs]))
+        next_q_target, _ = _forward(self._target_layers, next_obs)
+        target = double_dqn_target(rewards, dones, q_online[n:], next_q_target, self.discount)
+        td = q_online[:n].gather(1, actions.unsqueeze(1)).squeeze(1) - target
+        loss = torch.dot(w, td.square()) / n
+        # d loss / d Q(s_i, a_i) = 2 w_i td_i / n; the target is held fixed.
+        d_q = (2.0 / n) * w * td
+        d_advantage = self._centred_onehot.index_select(0, actions).mul_(d_q.unsqueeze(1))
+        _backward(self._layers, self._grad_layers, act, n, d_advantage, d_q.unsqueeze(1))
+        return td.cpu().numpy(), float(loss)
+
+    def gradients(self) -> dict[str, torch.Tensor]:
+        """The last compute_gradients' result, by parameter name (views, not copies)."""
+        return dict(self._grad_views)
+
+    def update(self, batch: Batch, weights: np.ndarray) -> tuple[np.ndarray, float]:
+        """One Adam step on a batch; returns (TD errors (B,) float32, loss before the step)."""
+        td, loss = self.compute_gradients(batch, weights)
+        with torch.no_grad():
+            self._adam.step(self._grad)
+            self.updates += 1
+            if self.updates % self.target_every == 0:
+                self._target_flat.copy_(self._flat)
+        return td, loss
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to resume: both networks, Adam's moments, counters, settings."""
+        return {
+            "online": self.online.state_dict(),
+            "target": self.target.state_dict(),
+            "adam": self._adam.state_dict(),
+            "updates": self.updates,
+            "settings": self._settings(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        if state["settings"] != self._settings():
+            raise ValueError(
+                f"learner state was saved with {state['settings']}, this learner has {self._settings()}"
+            )
+        # In-place copies, so the flat buffers stay the parameters' storage.
+        self.online.load_state_dict(state["online"])
+        self.target.load_state_dict(state["target"])
+        self._adam.load_state_dict(state["adam"])
+        self.updates = int(state["updates"])
+
+    def _settings(self) -> dict[str, Any]:
+        return dict(lr=self.lr, gamma=self.gamma, n_step=self.n_step, target_every=self.target_every)

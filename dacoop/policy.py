@@ -1,0 +1,368 @@
+"""The shared pursuer Q-network (spec section 7), acting with it, and checkpoints.
+
+QNetwork maps observations (B, 5 + 2k) (dacoop.observation) to Q-values (B, 24). A Policy
+is a network plus the PolicyMetadata that says what it was trained for; it acts for all
+pursuers in one batched forward pass, by default through a numpy copy of the weights
+(the torch call overhead is several times the arithmetic for a batch of 3).
+PolicyController plays a policy as a pursuer controller (dacoop.controllers' interface).
+
+A checkpoint is one torch file {"metadata": plain dict, "network": state dict}, readable
+with torch.load(weights_only=True). Loading checks it against this code's observation
+layout and action table and raises CheckpointMismatch saying what differs. Nothing here
+imports the simulator, so a robot workstation can load a policy without pymunk.
+
+    >>> save_checkpoint("runs/a/ckpt.pt", net, PolicyMetadata.create("dacoop", "a", 3, "dacoop", 8000))
+    >>> policy = load_policy("runs/a/ckpt.pt", expect="dacoop")
+    >>> actions = policy.act(obs)  # obs (N, 9) float32 -> (N,) int64
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import os
+import pickle
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from dacoop import __version__
+from dacoop.observation import LAYOUT_VERSION, N_LOCAL, SLOT_SIZE
+from dacoop.params import N_ACTIONS, action_parameters, heading_table
+from dacoop.replay import atomic_file
+
+TEAMMATE_FEATURES = 128
+HIDDEN = 128
+HEAD_HIDDEN = 64
+
+FORMAT_VERSION = 1
+ACTION_SPACES = ("dacoop", "heading")
+
+
+def dueling_combine(value: torch.Tensor, advantage: torch.Tensor) -> torch.Tensor:
+    """Q = V + A - mean(A) over actions; value (B, 1), advantage (B, n_actions)."""
+    return value + advantage - advantage.mean(dim=1, keepdim=True)
+
+
+def teammate_count(obs_width: int) -> int:
+    """Number of teammate slots in an observation row of this width."""
+    k, rest = divmod(obs_width - N_LOCAL, SLOT_SIZE)
+    if k < 0 or rest:
+        raise ValueError(f"observation width {obs_width} is not {N_LOCAL} + {SLOT_SIZE} k")
+    return k
+
+
+class QNetwork(nn.Module):
+    """Dueling Q-network shared by all pursuers, for any number of teammates.
+
+    Each teammate slot goes through Linear(2, 128) + ReLU and the slot features are
+    averaged, so the same weights serve 3 or 6 pursuers. A pursuer alone (no slots) gets
+    zero features, the value the mean takes as it has nothing to average.
+    """
+
+    def __init__(self, n_actions: int = N_ACTIONS):
+        super().__init__()
+        self.n_actions = n_actions
+        self.teammate = nn.Linear(SLOT_SIZE, TEAMMATE_FEATURES)
+        self.trunk = nn.Linear(N_LOCAL + TEAMMATE_FEATURES, HIDDEN)
+        self.advantage = nn.Sequential(
+            nn.Linear(HIDDEN, HEAD_HIDDEN), nn.ReLU(), nn.Linear(HEAD_HIDDEN, n_actions)
+        )
+        self.value = nn.Sequential(nn.Linear(HIDDEN, HEAD_HIDDEN), nn.ReLU(), nn.Linear(HEAD_HIDDEN, 1))
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        """Q-values (B, n_actions) of observations (B, 5 + 2k)."""
+        batch, width = obs.shape
+        k = teammate_count(width)
+        if k:
+            slots = obs[:, N_LOCAL:].reshape(batch, k, SLOT_SIZE)
+            features = torch.relu(self.teammate(slots)).mean(dim=1)
+        else:
+            features = obs.new_zeros(batch, TEAMMATE_FEATURES)
+        hidden = torch.relu(self.trunk(torch.cat([obs[:, :N_LOCAL], features], dim=1)))
+        return dueling_combine(self.value(hidden), self.advantage(hidden))
+
+
+@dataclass(frozen=True)
+class NumpyWeights:
+    """The network's weights as float32 numpy arrays, laid out for x @ W (in, out).
+
+    The two heads' first layers are joined side by side into one matrix, and their second
+    layers and the dueling combination into another: Q = V + A - mean(A) is linear in the
+    head's hidden units, so it folds into the last matrix.
+    """
+
+    teammate_w: np.ndarray
+    teammate_b: np.ndarray
+    trunk_local_w: np.ndarray
+    trunk_features_w: np.ndarray
+    trunk_b: np.ndarray
+    head_w: np.ndarray
+    head_b: np.ndarray
+    q_w: np.ndarray
+    q_b: np.ndarray
+
+    @classmethod
+    def of(cls, network: QNetwork) -> NumpyWeights:
+        def w(layer: nn.Linear) -> np.ndarray:
+            return layer.weight.detach().cpu().numpy().astype(np.float64).T
+
+        def b(layer: nn.Linear) -> np.ndarray:
+            return layer.bias.detach().cpu().numpy().astype(np.float64)
+
+        adv1, adv2 = network.advantage[0], network.advantage[2]
+        val1, val2 = network.value[0], network.value[2]
+        trunk_w = w(network.trunk)
+        # Q_j = V + A_j - mean(A) for each action j: advantage columns centred, value added to all.
+        q_w = np.concatenate(
+            [w(adv2) - w(adv2).mean(axis=1, keepdims=True), np.repeat(w(val2), network.n_actions, axis=1)]
+        )
+        q_b = b(adv2) - b(adv2).mean() + b(val2)
+        arrays = dict(
+            teammate_w=w(network.teammate),
+            teammate_b=b(network.teammate),
+            trunk_local_w=trunk_w[:N_LOCAL],
+            trunk_features_w=trunk_w[N_LOCAL:],
+            trunk_b=b(network.trunk),
+            head_w=np.concatenate([w(adv1), w(val1)], axis=1),
+            head_b=np.concatenate([b(adv1), b(val1)]),
+            q_w=q_w,
+            q_b=q_b,
+        )
+        return cls(**{name: np.ascontiguousarray(a, dtype=np.float32) for name, a in arrays.items()})
+
+    def forward(self, obs: np.ndarray) -> np.ndarray:
+        """Q-values (N, n_actions) float32, the same function as QNetwork.forward."""
+        n, width = obs.shape
+        k = teammate_count(width)
+        hidden = obs[:, :N_LOCAL] @ self.trunk_local_w + self.trunk_b
+        if k:
+            slots = obs[:, N_LOCAL:].reshape(n * k, SLOT_SIZE)
+            features = np.maximum(slots @ self.teammate_w + self.teammate_b, 0.0)
+            hidden += (features.reshape(n, k, TEAMMATE_FEATURES).sum(axis=1) / k) @ self.trunk_features_w
+        np.maximum(hidden, 0.0, out=hidden)
+        head = np.maximum(hidden @ self.head_w + self.head_b, 0.0)
+        return head @ self.q_w + self.q_b
+
+
+def action_table(action_space: str) -> tuple[tuple[float, float], ...]:
+    """This code's actions: (eta, lambda) pairs for "dacoop", unit (x, y) headings for "heading"."""
+    if action_space == "dacoop":
+        eta, lam = action_parameters(np.arange(N_ACTIONS))
+        return tuple(zip(eta.tolist(), lam.tolist()))
+    if action_space == "heading":
+        return tuple((x, y) for x, y in heading_table(N_ACTIONS).tolist())
+    raise ValueError(f"action space must be one of {ACTION_SPACES}, got {action_space!r}")
+
+
+@dataclass(frozen=True)
+class PolicyMetadata:
+    """What a network was trained for and how well it did; stored in its checkpoint."""
+
+    format_version: int
+    layout_version: str
+    """The observation layout (dacoop.observation.LAYOUT_VERSION) the network reads."""
+    action_space: str
+    """"dacoop" (APF parameter pairs) or "heading" (the D3QN baseline)."""
+    action_table: tuple[tuple[float, float], ...]
+    """Action index -> (eta, lambda) or unit heading (x, y)."""
+    arena: str
+    n_pursuers: int
+    """Team size during training; the network itself takes any team size."""
+    recipe: str
+    episodes: int
+    """Training episodes behind these weights."""
+    success_rate: float | None
+    """Measured success rate in [0, 1], or None if not evaluated."""
+    package_version: str
+    created: str
+    """ISO 8601 UTC time the metadata was made."""
+
+    @classmethod
+    def create(
+        cls,
+        action_space: str,
+        arena: str,
+        n_pursuers: int,
+        recipe: str,
+        episodes: int,
+        success_rate: float | None = None,
+    ) -> PolicyMetadata:
+        """Metadata for a network trained now with this code's layout and action table."""
+        return cls(
+            format_version=FORMAT_VERSION,
+            layout_version=LAYOUT_VERSION,
+            action_space=action_space,
+            action_table=action_table(action_space),
+            arena=arena,
+            n_pursuers=n_pursuers,
+            recipe=recipe,
+            episodes=episodes,
+            success_rate=success_rate,
+            package_version=__version__,
+            created=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        )
+
+    @property
+    def n_actions(self) -> int:
+        return len(self.action_table)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], source: str) -> PolicyMetadata:
+        names = {f.name for f in dataclasses.fields(cls)}
+        missing, unknown = names - data.keys(), data.keys() - names
+        if missing or unknown:
+            raise CheckpointMismatch(
+                f"{source}: metadata fields missing {sorted(missing)}, unknown {sorted(unknown)}"
+            )
+        table = tuple(tuple(float(v) for v in row) for row in data["action_table"])
+        return cls(**{**data, "action_table": table})
+
+
+class CheckpointMismatch(ValueError):
+    """A checkpoint that does not fit this code or the environment it is meant for."""
+
+
+class Policy:
+    """A Q-network and its metadata, acting greedily or epsilon-greedily for a batch of pursuers.
+
+    backend "numpy" acts through a copy of the weights (fast for small batches; call
+    refresh() after the network's weights change); "torch" calls the network itself.
+    """
+
+    def __init__(self, network: QNetwork, metadata: PolicyMetadata, backend: str = "numpy"):
+        if backend not in ("numpy", "torch"):
+            raise ValueError(f"backend must be 'numpy' or 'torch', got {backend!r}")
+        if network.n_actions != metadata.n_actions:
+            raise ValueError(
+                f"network has {network.n_actions} actions, metadata's table {metadata.n_actions}"
+            )
+        self.network = network
+        self.metadata = metadata
+        self.backend = backend
+        self.refresh()
+
+    def refresh(self) -> None:
+        """Take a fresh copy of the network's weights for the numpy backend."""
+        self._weights = NumpyWeights.of(self.network) if self.backend == "numpy" else None
+
+    def q_values(self, obs: np.ndarray) -> np.ndarray:
+        """Q-values (N, n_actions) float32 for observations (N, D), in one forward pass."""
+        obs = np.asarray(obs, dtype=np.float32)
+        if obs.ndim != 2:
+            raise ValueError(f"obs must be (N, D), got shape {obs.shape}")
+        if self._weights is not None:
+            return self._weights.forward(obs)
+        with torch.inference_mode():
+            return self.network(torch.from_numpy(obs)).numpy()
+
+    def act(
+        self, obs: np.ndarray, epsilon: float = 0.0, rng: np.random.Generator | None = None
+    ) -> np.ndarray:
+        """Actions (N,) int64: greedy, each replaced by a uniform one with probability epsilon."""
+        actions = self.q_values(obs).argmax(axis=1)
+        if epsilon > 0.0:
+            if rng is None:
+                raise ValueError("act: epsilon > 0 needs an rng (np.random.Generator)")
+            n = len(actions)
+            explore = rng.random(n) < epsilon
+            actions = np.where(explore, rng.integers(0, self.metadata.n_actions, n), actions)
+        return actions
+
+
+class PolicyController:
+    """A policy as a pursuer controller (the interface of dacoop.controllers): one env step
+    with the greedy actions; the step's Q-values stay in q_values for the viewer."""
+
+    def __init__(self, policy: Policy):
+        self.policy = policy
+        md = policy.metadata
+        self.name = f"policy ({md.recipe}, {md.episodes} episodes, {md.action_space} actions)"
+        self.q_values: np.ndarray | None = None
+
+    def step(self, env: Any, obs: np.ndarray, overrides: Any = None):
+        if env.action_space != self.policy.metadata.action_space:
+            raise ValueError(
+                f"the policy acts in action space {self.policy.metadata.action_space!r}, "
+                f"the environment in {env.action_space!r}"
+            )
+        self.q_values = self.policy.q_values(obs)
+        return env.step(self.q_values.argmax(axis=1), overrides)
+
+
+def save_checkpoint(path: str | os.PathLike, network: QNetwork, metadata: PolicyMetadata) -> None:
+    """Write network weights and metadata to one torch file, atomically."""
+    if network.n_actions != metadata.n_actions:
+        raise ValueError(f"network has {network.n_actions} actions, metadata's table {metadata.n_actions}")
+    state = {name: t.detach().cpu() for name, t in network.state_dict().items()}
+    with atomic_file(path) as f:
+        torch.save({"metadata": metadata.to_dict(), "network": state}, f)
+
+
+def _read(path: str | os.PathLike) -> dict[str, Any]:
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except (RuntimeError, EOFError, ValueError, pickle.UnpicklingError) as e:
+        raise CheckpointMismatch(f"{path}: not a readable checkpoint ({e})") from e
+    if not isinstance(data, dict) or data.keys() != {"metadata", "network"}:
+        raise CheckpointMismatch(f"{path}: not a dacoop checkpoint (expected keys metadata, network)")
+    return data
+
+
+def read_metadata(path: str | os.PathLike) -> PolicyMetadata:
+    """A checkpoint's metadata, unchecked (for listing and describing checkpoints)."""
+    return PolicyMetadata.from_dict(_read(path)["metadata"], str(path))
+
+
+def check_fits(metadata: PolicyMetadata, source: str, expect: str | None = None) -> None:
+    """Raise CheckpointMismatch unless metadata fits this code (and action space `expect`)."""
+    if metadata.format_version != FORMAT_VERSION:
+        raise CheckpointMismatch(
+            f"{source}: checkpoint format is {metadata.format_version}, this code reads {FORMAT_VERSION}"
+        )
+    if metadata.layout_version != LAYOUT_VERSION:
+        raise CheckpointMismatch(
+            f"{source}: observation layout is {metadata.layout_version}, "
+            f"this environment uses {LAYOUT_VERSION}"
+        )
+    if expect is not None and metadata.action_space != expect:
+        raise CheckpointMismatch(
+            f"{source}: action space is {metadata.action_space!r}, this environment uses {expect!r}"
+        )
+    if metadata.action_space not in ACTION_SPACES:
+        raise CheckpointMismatch(f"{source}: unknown action space {metadata.action_space!r}")
+    ours = action_table(metadata.action_space)
+    if metadata.n_actions != len(ours):
+        raise CheckpointMismatch(
+            f"{source}: {metadata.n_actions} actions, this environment's {metadata.action_space!r} has {len(ours)}"
+        )
+    theirs = np.asarray(metadata.action_table)
+    if not np.allclose(theirs, ours, rtol=0.0, atol=1e-9):
+        first = int(np.flatnonzero(~np.isclose(theirs, ours, rtol=0.0, atol=1e-9).all(axis=1))[0])
+        raise CheckpointMismatch(
+            f"{source}: action table differs from this environment's {metadata.action_space!r} "
+            f"table first at action {first}: {metadata.action_table[first]} vs {ours[first]}"
+        )
+
+
+def load_policy(path: str | os.PathLike, expect: str | None = None, backend: str = "numpy") -> Policy:
+    """The checkpoint's policy, checked against this code's layout and action tables.
+
+    expect names the action space the caller will drive ("dacoop" or "heading").
+    """
+    data = _read(path)
+    metadata = PolicyMetadata.from_dict(data["metadata"], str(path))
+    check_fits(metadata, str(path), expect)
+    network = QNetwork(metadata.n_actions)
+    try:
+        network.load_state_dict(data["network"])
+    except RuntimeError as e:
+        raise CheckpointMismatch(f"{path}: weights do not fit the network: {e}") from e
+    network.eval()
+    return Policy(network, metadata, backend)

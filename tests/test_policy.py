@@ -1,0 +1,278 @@
+"""The Q-network against hand-computed values, the numpy path against torch, acting, checkpoints."""
+
+from __future__ import annotations
+
+import dataclasses
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from dacoop.observation import LAYOUT_VERSION
+from dacoop.policy import (
+    CheckpointMismatch,
+    NumpyWeights,
+    Policy,
+    PolicyController,
+    PolicyMetadata,
+    QNetwork,
+    action_table,
+    dueling_combine,
+    load_policy,
+    read_metadata,
+    save_checkpoint,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def metadata(action_space: str = "dacoop") -> PolicyMetadata:
+    return PolicyMetadata.create(action_space, "a", 3, "test", 100, success_rate=0.5)
+
+
+def random_network(seed: int = 0, n_actions: int = 24) -> QNetwork:
+    torch.manual_seed(seed)
+    return QNetwork(n_actions)
+
+
+def hand_network() -> QNetwork:
+    """Two actions; every weight zero except the few the comments of the test follow."""
+    net = QNetwork(n_actions=2)
+    with torch.no_grad():
+        for p in net.parameters():
+            p.zero_()
+        net.teammate.weight[0] = torch.tensor([1.0, 0.0])  # feature 0 = relu(slot distance)
+        net.trunk.weight[0, 0] = 1.0  # h0 = relu(obstacle distance)
+        net.trunk.weight[1, 5] = 1.0  # h1 = relu(mean of feature 0)
+        net.advantage[0].weight[0, 0] = 1.0  # g0 = h0
+        net.advantage[0].weight[1, 1] = 1.0  # g1 = h1
+        net.advantage[2].weight[0, 0] = 1.0  # A0 = g0
+        net.advantage[2].weight[1, 1] = 2.0  # A1 = 2 g1
+        net.value[0].weight[0, :2] = 1.0  # u = h0 + h1
+        net.value[2].weight[0, 0] = 0.5  # V = 0.5 u + 1
+        net.value[2].bias[0] = 1.0
+    return net
+
+
+def test_dueling_combine_hand_values():
+    q = dueling_combine(torch.tensor([[1.0], [-2.0]]), torch.tensor([[1.0, 2.0, 3.0], [0.0, 0.0, 3.0]]))
+    # Row 0: 1 + [1, 2, 3] - 2 = [0, 1, 2]. Row 1: -2 + [0, 0, 3] - 1 = [-3, -3, 0].
+    torch.testing.assert_close(q, torch.tensor([[0.0, 1.0, 2.0], [-3.0, -3.0, 0.0]]))
+
+
+def test_network_hand_computed():
+    net = hand_network()
+    obs = torch.tensor(
+        [
+            # Slots (0.6, 0.1), (-0.2, 0.5): features relu(0.6) = 0.6 and relu(-0.2) = 0, mean 0.3.
+            # h = (0.5, 0.3); A = (0.5, 2 * 0.3) = (0.5, 0.6), mean 0.55; V = 0.5 * 0.8 + 1 = 1.4.
+            # Q = 1.4 + (0.5 - 0.55, 0.6 - 0.55) = (1.35, 1.45).
+            [0.5, 0.0, 0.0, 0.0, 0.0, 0.6, 0.1, -0.2, 0.5],
+            # Slots (0.2, 0.3), (0.4, 0.0): mean 0.3 again; h0 = relu(-0.5) = 0; A = (0, 0.6),
+            # mean 0.3; V = 0.5 * 0.3 + 1 = 1.15; Q = 1.15 + (-0.3, 0.3) = (0.85, 1.45).
+            [-0.5, 0.0, 0.0, 0.0, 0.0, 0.2, 0.3, 0.4, 0.0],
+        ]
+    )
+    expected = torch.tensor([[1.35, 1.45], [0.85, 1.45]])
+    torch.testing.assert_close(net(obs), expected)
+    np.testing.assert_allclose(NumpyWeights.of(net).forward(obs.numpy()), expected.numpy(), atol=1e-6)
+
+
+def test_network_alone_uses_zero_teammate_features():
+    net = hand_network()
+    # No slots: features 0, h = (0.5, 0); A = (0.5, 0), mean 0.25; V = 0.5 * 0.5 + 1 = 1.25.
+    obs = torch.tensor([[0.5, 0.0, 0.0, 0.0, 0.0]])
+    torch.testing.assert_close(net(obs), torch.tensor([[1.5, 1.0]]))
+    np.testing.assert_allclose(NumpyWeights.of(net).forward(obs.numpy()), [[1.5, 1.0]], atol=1e-6)
+
+
+def test_network_takes_any_team_size_and_ignores_slot_order():
+    net = random_network()
+    rng = np.random.default_rng(0)
+    for width in (5, 7, 9, 15):
+        obs = torch.from_numpy(rng.random((4, width), dtype=np.float32))
+        assert net(obs).shape == (4, 24)
+    obs = torch.from_numpy(rng.random((4, 11), dtype=np.float32))
+    swapped = torch.cat([obs[:, :5], obs[:, 9:11], obs[:, 5:9]], dim=1)  # last slot moved first
+    torch.testing.assert_close(net(swapped), net(obs))
+    with pytest.raises(ValueError, match="observation width 8"):
+        net(torch.zeros(2, 8))
+
+
+@pytest.mark.parametrize("width", [5, 7, 9, 13])
+@pytest.mark.parametrize("batch", [1, 3, 64])
+def test_numpy_forward_matches_torch(width, batch):
+    net = random_network(seed=width)
+    obs = np.random.default_rng(batch).normal(size=(batch, width)).astype(np.float32)
+    with torch.no_grad():
+        expected = net(torch.from_numpy(obs)).numpy()
+    got = NumpyWeights.of(net).forward(obs)
+    assert got.dtype == np.float32
+    np.testing.assert_allclose(got, expected, atol=1e-5, rtol=0)
+
+
+def test_policy_acts_greedily_and_explores_with_its_rng():
+    net = random_network()
+    obs = np.random.default_rng(0).random((50, 9), dtype=np.float32)
+    policy, torch_policy = Policy(net, metadata()), Policy(net, metadata(), backend="torch")
+    greedy = policy.act(obs)
+    assert greedy.shape == (50,) and greedy.dtype == np.int64
+    np.testing.assert_array_equal(greedy, policy.q_values(obs).argmax(axis=1))
+    np.testing.assert_array_equal(torch_policy.act(obs), greedy)
+    explored = policy.act(obs, epsilon=1.0, rng=np.random.default_rng(4))
+    np.testing.assert_array_equal(explored, policy.act(obs, epsilon=1.0, rng=np.random.default_rng(4)))
+    assert explored.min() >= 0 and explored.max() < 24 and len(np.unique(explored)) > 10
+    with pytest.raises(ValueError, match="needs an rng"):
+        policy.act(obs, epsilon=0.1)
+    with pytest.raises(ValueError, match=r"obs must be \(N, D\)"):
+        policy.act(obs[0])
+
+
+def test_policy_controller_steps_the_env_with_greedy_actions():
+    class FakeEnv:
+        action_space = "dacoop"
+
+        def step(self, actions, overrides=None):
+            self.actions, self.overrides = actions, overrides
+            return "stepped"
+
+    policy = Policy(random_network(), metadata())
+    controller, env = PolicyController(policy), FakeEnv()
+    obs = np.random.default_rng(1).random((3, 9), dtype=np.float32)
+    assert controller.step(env, obs, {"teleop": 1}) == "stepped"
+    np.testing.assert_array_equal(env.actions, policy.act(obs))
+    np.testing.assert_array_equal(controller.q_values, policy.q_values(obs))
+    assert env.overrides == {"teleop": 1}
+    env.action_space = "heading"
+    with pytest.raises(ValueError, match="acts in action space 'dacoop', the environment in 'heading'"):
+        controller.step(env, obs)
+
+
+def test_policy_refresh_takes_new_weights():
+    net = random_network()
+    policy = Policy(net, metadata())
+    obs = np.zeros((1, 9), dtype=np.float32)
+    before = policy.q_values(obs)
+    with torch.no_grad():
+        net.value[2].bias += 1.0
+    np.testing.assert_array_equal(policy.q_values(obs), before)  # a copy until refreshed
+    policy.refresh()
+    np.testing.assert_allclose(policy.q_values(obs), before + 1.0, atol=1e-5)
+
+
+def test_action_tables():
+    dacoop = action_table("dacoop")
+    assert len(dacoop) == 24 and dacoop[0] == (0.0, 0.03) and dacoop[9] == (0.15, 0.10) and dacoop[23] == (0.3, 3.0)
+    heading = np.array(action_table("heading"))
+    np.testing.assert_allclose(heading[6], [0.0, 1.0], atol=1e-12)  # 6 / 24 of a turn: +y
+    with pytest.raises(ValueError, match="action space must be one of"):
+        action_table("velocity")
+
+
+def test_checkpoint_round_trip(tmp_path):
+    net, md = random_network(), metadata()
+    path = tmp_path / "ckpt.pt"
+    save_checkpoint(path, net, md)
+    assert [p.name for p in tmp_path.iterdir()] == ["ckpt.pt"]  # no temporary left
+    raw = torch.load(path, weights_only=True)
+    assert raw["metadata"]["layout_version"] == LAYOUT_VERSION
+    assert raw["metadata"]["success_rate"] == 0.5
+    policy = load_policy(path, expect="dacoop")
+    assert policy.metadata == md == read_metadata(path)
+    obs = np.random.default_rng(0).random((3, 9), dtype=np.float32)
+    np.testing.assert_array_equal(policy.q_values(obs), Policy(net, md).q_values(obs))
+
+
+def test_a_failed_save_leaves_the_old_checkpoint(tmp_path, monkeypatch):
+    path = tmp_path / "ckpt.pt"
+    save_checkpoint(path, random_network(0), metadata())
+
+    def broken_save(obj, f):
+        f.write(b"half a file")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(torch, "save", broken_save)
+    with pytest.raises(OSError, match="disk full"):
+        save_checkpoint(path, random_network(1), metadata())
+    monkeypatch.undo()
+    assert [p.name for p in tmp_path.iterdir()] == ["ckpt.pt"]
+    torch.testing.assert_close(load_policy(path).network.trunk.weight, random_network(0).trunk.weight)
+
+
+def save_with(tmp_path, net: QNetwork, md: PolicyMetadata) -> Path:
+    path = tmp_path / "ckpt.pt"
+    torch.save({"metadata": md.to_dict(), "network": net.state_dict()}, path)
+    return path
+
+
+def test_wrong_layout_is_refused_with_what_differs(tmp_path):
+    path = save_with(tmp_path, random_network(), dataclasses.replace(metadata(), layout_version="dacoop-obs-v0"))
+    with pytest.raises(CheckpointMismatch) as info:
+        load_policy(path)
+    assert str(info.value) == f"{path}: observation layout is dacoop-obs-v0, this environment uses {LAYOUT_VERSION}"
+
+
+def test_wrong_action_space_is_refused(tmp_path):
+    path = save_with(tmp_path, random_network(), metadata("heading"))
+    load_policy(path, expect="heading")
+    with pytest.raises(CheckpointMismatch, match="action space is 'heading', this environment uses 'dacoop'"):
+        load_policy(path, expect="dacoop")
+
+
+def test_changed_action_table_is_refused(tmp_path):
+    table = list(action_table("dacoop"))
+    table[10] = (0.15, 0.3)  # lambda changed for action 10
+    path = save_with(tmp_path, random_network(), dataclasses.replace(metadata(), action_table=tuple(table)))
+    with pytest.raises(CheckpointMismatch, match=r"table first at action 10: \(0.15, 0.3\) vs \(0.15, 0.25\)"):
+        load_policy(path)
+
+
+def test_wrong_number_of_actions_is_refused(tmp_path):
+    md = dataclasses.replace(metadata(), action_table=action_table("dacoop")[:16])
+    path = save_with(tmp_path, random_network(n_actions=16), md)
+    with pytest.raises(CheckpointMismatch, match="16 actions, this environment's 'dacoop' has 24"):
+        load_policy(path)
+
+
+def test_weights_that_do_not_fit_are_refused(tmp_path):
+    path = save_with(tmp_path, random_network(n_actions=16), metadata())
+    with pytest.raises(CheckpointMismatch, match="weights do not fit the network"):
+        load_policy(path)
+
+
+def test_not_a_checkpoint_is_refused(tmp_path):
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a torch file")
+    with pytest.raises(CheckpointMismatch, match="junk.pt: not a readable checkpoint"):
+        load_policy(junk)
+    other = tmp_path / "other.pt"
+    torch.save({"state_dict": {}}, other)
+    with pytest.raises(CheckpointMismatch, match="not a dacoop checkpoint"):
+        load_policy(other)
+    md = metadata().to_dict()
+    del md["arena"]
+    torch.save({"metadata": {**md, "colour": "red"}, "network": {}}, other)
+    with pytest.raises(CheckpointMismatch, match=r"missing \['arena'\], unknown \['colour'\]"):
+        load_policy(other)
+
+
+def test_loading_a_policy_does_not_need_the_simulator(tmp_path):
+    path = tmp_path / "ckpt.pt"
+    save_checkpoint(path, random_network(), metadata())
+    script = (
+        "import sys\n"
+        "sys.modules['pymunk'] = None  # importing pymunk now fails\n"
+        "import numpy as np\n"
+        "from dacoop.policy import load_policy\n"
+        f"policy = load_policy({str(path)!r}, expect='dacoop')\n"
+        "print(policy.act(np.zeros((3, 9), dtype=np.float32)).shape)\n"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, timeout=60,
+        env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"},
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "(3,)"
