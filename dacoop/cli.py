@@ -25,7 +25,10 @@ def _eval(args: argparse.Namespace) -> int:
     lam = lam if args.lam is None else args.lam
     controller = ControllerSpec(kind=args.controller, eta=eta, lam=lam, policy=args.policy)
     env = EnvSpec(arena=args.arena, n_pursuers=args.pursuers, action_space=controller.action_space())
-    result = evaluate(env, controller, args.episodes, seed=args.seed, workers=args.workers, progress=not args.quiet)
+    from dacoop.viewer.cli import live_view_from_args
+
+    result = evaluate(env, controller, args.episodes, seed=args.seed, workers=args.workers, progress=not args.quiet,
+                      view=live_view_from_args(args))
     print(result.format())
     if args.json:
         result.write_json(args.json)
@@ -50,20 +53,23 @@ def _train(args: argparse.Namespace) -> int:
             recipe = dataclasses.replace(recipe, episodes=args.episodes)
         config = TrainConfig(out=args.out, arena=args.arena, n_pursuers=args.pursuers,
                              action_space=args.action_space, seed=args.seed, recipe=recipe)
-    view = None
-    if args.view:
-        from dacoop.viewer.live import LiveView
+    from dacoop.viewer.cli import live_view_from_args
 
-        view = LiveView(args.host, args.port)
-        print(f"viewer: {view.url}")
+    view = live_view_from_args(args)
     run = train(config, resume=bool(args.resume), progress=not args.quiet, view=view)
     print(f"run finished: {run}")
     return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from dacoop.report import add_report_parser
+    from dacoop.robots.cli import add_calibrate_parser, add_robots_parser, add_tags_parser
+    from dacoop.viewer.cli import add_replay_parser, add_view_arguments, add_view_parser
+
     parser = argparse.ArgumentParser(prog="dacoop", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
+    add_view_parser(sub)
+    add_replay_parser(sub)
 
     arena = sub.add_parser("arena", help="arena files").add_subparsers(dest="arena_command", required=True)
     check = arena.add_parser("check", help="validate arena JSON files, one summary line each")
@@ -83,6 +89,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--workers", type=int, default=1, help="worker processes")
     ev.add_argument("--json", help="also write the numbers to this JSON file")
     ev.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_view_arguments(ev)
     ev.set_defaults(run=_eval)
 
     tr = sub.add_parser("train", help="train a DACOOP (or D3QN baseline) policy")
@@ -95,11 +102,14 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--out", help="run folder (created)")
     tr.add_argument("--resume", metavar="RUN", help="continue the run in this folder")
     tr.add_argument("--seed", type=int, default=0)
-    tr.add_argument("--view", action="store_true", help="watch the episodes in the browser viewer")
-    tr.add_argument("--host", default="127.0.0.1")
-    tr.add_argument("--port", type=int, default=8080)
+    add_view_arguments(tr)
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
     tr.set_defaults(run=_train)
+
+    add_report_parser(sub)
+    add_robots_parser(sub)
+    add_tags_parser(sub)
+    add_calibrate_parser(sub)
     return parser
 
 

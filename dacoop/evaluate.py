@@ -109,11 +109,13 @@ class EvalResult:
         Path(path).write_text(json.dumps(data, indent=2) + "\n")
 
 
-def play_episode(env: PursuitEnv, controller, seed: int) -> tuple[str, int]:
-    """Play one episode to its end; return (outcome, steps)."""
+def play_episode(env: PursuitEnv, controller, seed: int, view=None, caption: str = "") -> tuple[str, int]:
+    """Play one episode to its end; return (outcome, steps). view: an optional LiveView."""
     obs, _ = env.reset(seed=seed)
     while True:
         obs, _, terminated, truncated, info = controller.step(env, obs)
+        if view is not None and view.wants_frame():
+            view.publish(env.snapshot(), caption)
         if terminated or truncated:
             return info["outcome"], info["step"]
 
@@ -131,10 +133,21 @@ def evaluate(
     seed: int = 0,
     workers: int = 1,
     progress: bool = False,
+    view=None,
 ) -> EvalResult:
-    """Play `episodes` episodes, in chunks spread over `workers` processes, with a progress bar."""
+    """Play `episodes` episodes, in chunks spread over `workers` processes, with a progress bar.
+
+    view: a LiveView that shows the episodes as they are played (in this process, so one worker).
+    """
     env, controller = env_spec.build(), controller_spec.build()
     result = EvalResult(controller.name, env.arena.name, env.n, seed)
+    if view is not None:
+        with tqdm(total=episodes, disable=not progress, unit="episode", dynamic_ncols=True) as bar:
+            for k in range(episodes):
+                caption = f"evaluation: {controller.name}, episode {k + 1} of {episodes}"
+                outcome, steps = play_episode(env, controller, episode_seed(seed, k), view, caption)
+                _collect(result, [EpisodeResult(k, outcome, steps)], bar)
+        return result
     chunk = 10
     jobs = [(env_spec, controller_spec, seed, list(range(i, min(i + chunk, episodes)))) for i in range(0, episodes, chunk)]
     with tqdm(total=episodes, disable=not progress, unit="episode", dynamic_ncols=True) as bar:

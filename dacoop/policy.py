@@ -20,9 +20,11 @@ from __future__ import annotations
 
 import dataclasses
 import datetime
+import importlib.resources
 import os
 import pickle
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -351,11 +353,31 @@ def check_fits(metadata: PolicyMetadata, source: str, expect: str | None = None)
         )
 
 
+SHIPPED_POLICIES = {"default": "dacoop.pt", "d3qn": "d3qn.pt"}
+"""Names of the checkpoints in the package (dacoop/policies/)."""
+
+
+def resolve_policy(name_or_path: str | os.PathLike) -> Path:
+    """The file of a shipped policy name ("default", "d3qn") or a checkpoint path."""
+    name = str(name_or_path)
+    if name not in SHIPPED_POLICIES:
+        return Path(name)
+    path = Path(str(importlib.resources.files("dacoop.policies") / SHIPPED_POLICIES[name]))
+    if not path.exists():
+        raise FileNotFoundError(f"no shipped policy {name!r} in this installation ({path}); "
+                                f"train one with `dacoop train` and pass its checkpoint path")
+    return path
+
+
 def load_policy(path: str | os.PathLike, expect: str | None = None, backend: str = "numpy") -> Policy:
     """The checkpoint's policy, checked against this code's layout and action tables.
 
-    expect names the action space the caller will drive ("dacoop" or "heading").
+    path is a checkpoint file or a shipped name (SHIPPED_POLICIES); expect names the action
+    space the caller will drive ("dacoop" or "heading").
     """
+    path = resolve_policy(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such checkpoint")
     data = _read(path)
     metadata = PolicyMetadata.from_dict(data["metadata"], str(path))
     check_fits(metadata, str(path), expect)

@@ -1,0 +1,160 @@
+"""Turn training runs and evaluations into docs/results.md and its PNG figures.
+
+Reads each run's metrics.jsonl (the greedy evaluations of its checkpoints) and the JSON
+files written by `dacoop eval --json` (named LABEL-ARENA-N.json, LABEL one of policy, d3qn,
+modified). Usage:
+
+    dacoop report --run DACOOP=runs/fast-s0 --evals runs/eval --out docs
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+# Spec section 8 (the paper's numbers).
+PAPER_CURVE = {"DACOOP": [16, 35, 75, 87, 89, 92, 94], "D3QN": [8, 17, 47, 78, 88, 93, 93]}
+PAPER_CURVE_EPISODES = [1000, 2000, 3000, 4000, 5000, 6000, 7000]
+PAPER_PURSUERS = {"DACOOP": [94, 88, 93, 92], "D3QN": [93, 3, 4, 0], "modified APF": [14.6, 25, 22, 19]}
+PAPER_ARENAS = {"DACOOP": (94, 58), "D3QN": (93, 40), "modified APF": (14.6, 0)}
+
+
+def checkpoint_evals(run: Path) -> list[dict]:
+    rows = []
+    for line in (run / "metrics.jsonl").read_text().splitlines():
+        entry = json.loads(line)
+        if "checkpoint" in entry and entry.get("eval"):
+            rows.append(entry)
+    return rows
+
+
+def load_evals(folder: Path) -> dict[tuple[str, str, int], dict]:
+    """(label, arena, pursuers) -> summary, from every JSON file in folder."""
+    out = {}
+    for path in sorted(folder.glob("*.json")):
+        data = json.loads(path.read_text())
+        if "success" not in data:
+            continue
+        out[(path.stem.split("-")[0], data["arena"], data["n_pursuers"])] = data
+    return out
+
+
+def _pyplot():
+    """matplotlib's pyplot on its file-only backend, imported only when a figure is made."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def learning_curve(runs: dict[str, Path], apf_success: float | None, out: Path) -> None:
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for label, run in runs.items():
+        rows = checkpoint_evals(run)
+        ax.plot([r["episode"] for r in rows], [100 * r["eval"]["success"] for r in rows], "o-", label=f"{label} (ours)")
+    for label, values in PAPER_CURVE.items():
+        ax.plot(PAPER_CURVE_EPISODES, values, "--", alpha=0.6, label=f"{label} (paper)")
+    if apf_success is not None:
+        ax.axhline(100 * apf_success, color="grey", linestyle=":", label="modified APF (ours)")
+    ax.set_xlabel("training episodes")
+    ax.set_ylabel("success rate (%)")
+    ax.set_ylim(0, 100)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    ax.set_title("Arena (a), 3 pursuers: greedy success of each checkpoint")
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+
+
+def bars(groups: list[str], series: dict[str, list[float | None]], title: str, out: Path) -> None:
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7, 4))
+    width = 0.8 / max(1, len(series))
+    for k, (label, values) in enumerate(series.items()):
+        xs = [i + k * width for i in range(len(groups))]
+        ax.bar(xs, [0 if v is None else v for v in values], width, label=label)
+    ax.set_xticks([i + width * (len(series) - 1) / 2 for i in range(len(groups))], groups)
+    ax.set_ylabel("success rate (%)")
+    ax.set_ylim(0, 100)
+    ax.legend(fontsize=8)
+    ax.set_title(title)
+    ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+
+
+def pct(summary: dict | None) -> str:
+    if summary is None:
+        return "not run"
+    s = summary["success"]
+    lo, hi = s["ci95"]
+    return f"{100 * s['rate']:.1f} % ({100 * lo:.1f}-{100 * hi:.1f})"
+
+
+def add_report_parser(subparsers) -> None:
+    parser = subparsers.add_parser("report", help="turn runs and evaluations into docs/results.md with figures")
+    parser.add_argument("--run", action="append", default=[], help="LABEL=RUN_FOLDER (repeatable)")
+    parser.add_argument("--evals", default="runs/eval", help="folder of `dacoop eval --json` files")
+    parser.add_argument("--out", default="docs")
+    parser.set_defaults(run=report)
+
+
+def report(args: argparse.Namespace) -> int:
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    runs = {label: Path(path) for label, path in (r.split("=", 1) for r in args.run)}
+    evals = load_evals(Path(args.evals))
+
+    apf = evals.get(("modified", "training", 3))
+    learning_curve(runs, apf["success"]["rate"] if apf else None, out / "learning-curve.png")
+    labels = {"policy": "DACOOP", "d3qn": "D3QN", "modified": "modified APF"}
+    pursuers = [3, 4, 5, 6]
+    series = {}
+    for key, label in labels.items():
+        series[f"{label} (ours)"] = [100 * evals[(key, "training", n)]["success"]["rate"]
+                                     if (key, "training", n) in evals else None for n in pursuers]
+    bars([f"{n} pursuers" for n in pursuers], series, "Arena (a): success against team size", out / "pursuers.png")
+    arena_series = {f"{label} (ours)": [100 * evals[(key, a, 3)]["success"]["rate"] if (key, a, 3) in evals else None
+                                        for a in ("training", "validation")] for key, label in labels.items()}
+    bars(["arena (a) training", "arena (b) validation"], arena_series, "3 pursuers: training against validation arena",
+         out / "arenas.png")
+
+    lines = ["# Results", "", "Made by `dacoop report " + " ".join(f"--run {r}" for r in args.run)
+             + f" --evals {args.evals}`. Success rates over 1000 evaluation episodes with 95 % intervals "
+             "unless noted.", "", "## Training against validation arena (3 pursuers)", "",
+             "| controller | arena (a) | paper | arena (b) | paper |", "|---|---|---|---|---|"]
+    for key, label in labels.items():
+        pa, pb = PAPER_ARENAS[label]
+        lines.append(f"| {label} | {pct(evals.get((key, 'training', 3)))} | {pa} % | "
+                     f"{pct(evals.get((key, 'validation', 3)))} | {pb} % |")
+    lines += ["", "![arenas](arenas.png)", "", "## Success against the number of pursuers (arena (a))", "",
+              "| controller | " + " | ".join(f"{n}" for n in pursuers) + " |", "|---" * (len(pursuers) + 1) + "|"]
+    for key, label in labels.items():
+        lines.append(f"| {label} (ours) | " + " | ".join(pct(evals.get((key, "training", n))) for n in pursuers) + " |")
+        lines.append(f"| {label} (paper) | " + " | ".join(f"{v} %" for v in PAPER_PURSUERS[label]) + " |")
+    lines += ["", "![pursuers](pursuers.png)", "", "## Learning curve (arena (a), 3 pursuers)", "",
+              "Each point is a checkpoint's greedy success over the run's own evaluation episodes "
+              "(100 unless the run says otherwise, seeds not trained on).", "", "![learning curve](learning-curve.png)", ""]
+    for label, run in runs.items():
+        config = json.loads((run / "config.json").read_text())
+        lines += [f"### {label}: `{run}`", "", f"recipe `{config['recipe']['name']}`, seed {config['seed']}, "
+                  f"arena {config['arena']}, {config['n_pursuers']} pursuers", "",
+                  "| episode | success | collision | time-out | wall time (s) |", "|---|---|---|---|---|"]
+        for r in checkpoint_evals(run):
+            e = r["eval"]
+            lines.append(f"| {r['episode']} | {100 * e['success']:.0f} % | {100 * e['collision']:.0f} % | "
+                         f"{100 * e['timeout']:.0f} % | {r['wall_s']:.0f} |")
+        lines.append("")
+    notes = out / "results-notes.md"  # hand-written: how the shipped policy was made, what differs and why
+    if notes.exists():
+        lines += [notes.read_text()]
+    (out / "results.md").write_text("\n".join(lines) + "\n")
+    print(f"wrote {out / 'results.md'} and figures")
+    return 0
