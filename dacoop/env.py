@@ -297,7 +297,7 @@ class PursuitEnv:
                 unit = normalize(direction)
                 evader_velocity = unit * self.evader_params.speed_mps
                 if moving:
-                    self.evader_state = replace(self.evader_state, heading=unit)
+                    self.evader_state = replace(self.evader_state, heading=(float(unit[0]), float(unit[1])))
                 self._evader_mode = "external"
             elif isinstance(agent, (int, np.integer)) and 0 <= agent < self.n:
                 if self.captured[agent]:

@@ -1,0 +1,120 @@
+"""The viewer's command-line parts: `dacoop view`, `dacoop replay`, and `--view` for other commands.
+
+`dacoop.cli` registers the subcommands with `add_view_parser(sub)` and `add_replay_parser(sub)`;
+each sets ``run=`` to a function of the parsed arguments that returns an exit code. Training and
+evaluation add `--view` with `add_view_arguments(parser)` and make their LiveView (or None) with
+`live_view_from_args(args)`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from dacoop.viewer.settings import CONTROLLERS, D3QN_POLICY, DEFAULT_POLICY, SPEEDS, ViewerConfig
+
+
+def _address_arguments(parser: argparse.ArgumentParser, port: int) -> None:
+    parser.add_argument("--host", default="127.0.0.1",
+                        help="address to serve on (default 127.0.0.1: this machine only; 0.0.0.0: every interface)")
+    parser.add_argument("--port", type=int, default=port,
+                        help=f"port (default {port}; a busy one moves to the next free one)")
+
+
+def _serve_until_interrupted(url: str, what: str) -> None:
+    print(f"dacoop {what}: open {url} in a browser (Ctrl-C stops)", flush=True)
+    try:
+        while True:
+            time.sleep(3600)
+    except KeyboardInterrupt:
+        print()
+
+
+def add_view_parser(subparsers) -> argparse.ArgumentParser:
+    view = subparsers.add_parser(
+        "view", help="watch episodes live in the browser: forces, decisions, teleop, arena editing",
+        description="Serve the live viewer and print its address. With no options: the training arena "
+                    "with the shipped policy (or, if none loads, the APF controller with eta 0.15, lambda 0.5).")
+    view.add_argument("--arena", default="training", help="shipped arena name or arena JSON file (watched: saving "
+                                                           "it reloads it at the next episode)")
+    view.add_argument("--pursuers", type=int, default=None, help="number of pursuers (default: the arena's)")
+    view.add_argument("--controller", choices=tuple(CONTROLLERS), default=None,
+                      help="pursuer controller (default: policy if its checkpoint loads, else apf)")
+    view.add_argument("--eta", type=float, default=0.15, help="APF repulsion gain eta (apf, modified-apf)")
+    view.add_argument("--lambda", dest="lam", type=float, default=0.5, help="APF teammate parameter lambda in m")
+    view.add_argument("--policy", default=DEFAULT_POLICY,
+                      help=f"learned policy checkpoint (default {DEFAULT_POLICY!r}: the shipped DACOOP policy)")
+    view.add_argument("--d3qn-policy", default=D3QN_POLICY, help="D3QN baseline checkpoint")
+    view.add_argument("--seed", type=int, default=0, help="seed of the first episode; each next one adds 1")
+    view.add_argument("--speed", choices=tuple(SPEEDS), default="1x", help="simulated time per wall time")
+    view.add_argument("--record", metavar="DIR", default=None,
+                      help="save every finished episode to DIR (a .npz for `dacoop replay` and an offline .html)")
+    _address_arguments(view, 8080)
+    view.set_defaults(run=run_view)
+    return view
+
+
+def run_view(args: argparse.Namespace) -> int:
+    from dacoop.viewer.app import Viewer
+
+    config = ViewerConfig(arena=args.arena, n_pursuers=args.pursuers, controller=args.controller, eta=args.eta,
+                          lam=args.lam, policy=args.policy, d3qn_policy=args.d3qn_policy, seed=args.seed,
+                          speed=args.speed, record_dir=args.record, host=args.host, port=args.port)
+    viewer = Viewer(config)
+    for kind, reason in viewer.unavailable.items():
+        print(f"dacoop view: {CONTROLLERS[kind]} unavailable: {reason}")
+    print(f"dacoop view: {viewer.controller.name} on {viewer.env.arena.name}, {viewer.env.n} pursuers")
+    viewer.start()
+    try:
+        _serve_until_interrupted(viewer.url, "view")
+    finally:
+        viewer.close()
+    return 0
+
+
+def add_replay_parser(subparsers) -> argparse.ArgumentParser:
+    replay = subparsers.add_parser(
+        "replay", help="play a recorded episode in the browser, or write it as an offline HTML page",
+        description="Serve a recorded episode (a .npz written by `dacoop view --record` or its Save button).")
+    replay.add_argument("file", help="recording (.npz)")
+    replay.add_argument("--html", metavar="OUT", default=None, help="write a standalone HTML page to OUT and exit")
+    _address_arguments(replay, 8080)
+    replay.set_defaults(run=run_replay)
+    return replay
+
+
+def run_replay(args: argparse.Namespace) -> int:
+    from dacoop.viewer.playback import Playback
+    from dacoop.viewer.recording import load_recording, recording_html
+
+    recording = load_recording(args.file)
+    if args.html:
+        with open(args.html, "w", encoding="utf-8") as f:
+            f.write(recording_html(recording))
+        print(f"wrote {args.html}")
+        return 0
+    playback = Playback(recording, args.host, args.port).start()
+    try:
+        _serve_until_interrupted(playback.url, "replay")
+    finally:
+        playback.close()
+    return 0
+
+
+def add_view_arguments(parser: argparse.ArgumentParser) -> None:
+    """--view, --view-host, --view-port for commands that run episodes (train, eval)."""
+    parser.add_argument("--view", action="store_true",
+                        help="show the episodes live in a browser (frames are skipped, never waited for)")
+    parser.add_argument("--view-host", default="127.0.0.1", help="address of the --view server")
+    parser.add_argument("--view-port", type=int, default=8080, help="port of the --view server")
+
+
+def live_view_from_args(args: argparse.Namespace):
+    """A started LiveView (its address printed) if --view was given, else None."""
+    if not getattr(args, "view", False):
+        return None
+    from dacoop.viewer.live import LiveView
+
+    view = LiveView(args.view_host, args.view_port)
+    print(f"dacoop: live view at {view.url}", flush=True)
+    return view

@@ -1,0 +1,236 @@
+"""Showing frames in browsers without slowing whoever makes them: the render thread and LiveView.
+
+`Renderer` draws the latest frame handed to `submit` (a latest-wins slot: a producer never
+waits, and frames that arrive faster than `max_fps` are skipped) on its own thread, together
+with the "Show" checkboxes, the episode panel and each client's top-down camera. Nothing is
+drawn while no browser is connected; a browser that connects gets the current scene.
+
+`LiveView` puts a Renderer behind the two calls a training or evaluation loop needs::
+
+    view = LiveView("127.0.0.1", 8080)
+    print(view.url)
+    ...
+    if view.wants_frame():          # False with no browser, else True at most 30 times a second
+        view.publish(env.snapshot(), f"training episode {k}")
+
+`make_server` starts viser on loopback with this project's look; every viewer uses it.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import math
+import queue
+import sys
+import threading
+import time
+import traceback
+
+import viser
+
+from dacoop.env import Snapshot
+from dacoop.viewer.panel import q_grid_html, status_markdown
+from dacoop.viewer.scene import CAMERA_FOV_RAD, LAYERS, Frame, SceneView, top_down_camera
+
+MAX_FPS = 30.0
+PANEL_HZ = 5.0
+"""Panel text changes every step; more than a few updates a second is unreadable anyway."""
+LAYER_LABELS = {"sensing": "Sensing range (2 m)", "trails": "Trails", "labels": "Labels",
+                "F_a": "F_a attraction (green)", "F_r": "F_r obstacle repulsion (orange)",
+                "F_in": "F_in teammates (purple)", "F": "F resultant (black)"}
+
+
+@contextlib.contextmanager
+def quiet_stdout():
+    """viser prints its own banner on start and a line on stop; our commands print the address."""
+    with contextlib.redirect_stdout(io.StringIO()):
+        yield
+
+
+def make_server(host: str = "127.0.0.1", port: int = 8080, title: str = "dacoop") -> viser.ViserServer:
+    """A viser server; a busy port moves to the next free one (port 0: any), so read get_port()."""
+    with quiet_stdout():
+        server = viser.ViserServer(host=host, port=port, label=title, verbose=False)
+    server.gui.configure_theme(show_share_button=False, control_width="medium")
+    # Flat ambient light only: a top-down map shows each colour as it is, and software
+    # WebGL (no GPU) renders it fastest.
+    server.scene.configure_environment_map(None)
+    server.scene.configure_default_lights(enabled=False, cast_shadow=False)
+    server.scene.add_light_ambient("/light", intensity=math.pi)
+    return server
+
+
+def stop_server(server: viser.ViserServer) -> None:
+    with quiet_stdout():
+        server.stop()
+
+
+def server_url(server: viser.ViserServer) -> str:
+    host = server.get_host()
+    shown = "127.0.0.1" if host in ("0.0.0.0", "") else host
+    return f"http://{shown}:{server.get_port()}"
+
+
+def set_top_down(camera: viser.CameraHandle | viser.InitialCameraConfig, arena) -> None:
+    """Point a client's camera (or server.initial_camera) straight down at the arena, +y up."""
+    position, look_at = top_down_camera(arena)
+    camera.fov = CAMERA_FOV_RAD
+    camera.near = 0.5
+    camera.far = 200.0
+    if isinstance(camera, viser.CameraHandle):
+        camera.up_direction = (0.0, 1.0, 0.0)
+    else:
+        camera.up = (0.0, 1.0, 0.0)
+    camera.position = position  # position before look_at, or the view turns about the old target
+    camera.look_at = look_at
+
+
+class Renderer:
+    """Draws submitted frames on its own thread, at most max_fps a second, in every browser."""
+
+    def __init__(self, server: viser.ViserServer, max_fps: float = MAX_FPS, shown: dict[str, bool] | None = None):
+        self.server = server
+        self.min_interval_s = 1.0 / max_fps
+        self.shown = {layer: True for layer in LAYERS} | (shown or {})
+        self._slot: tuple[Frame, str] | None = None
+        self._drawn: tuple[Frame, str] | None = None
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._changes: queue.SimpleQueue = queue.SimpleQueue()
+        self._view: SceneView | None = None
+        self._arena = None
+        self._clients = 0
+        self._clients_lock = threading.Lock()
+        self.frames_drawn = 0
+        self._build_gui()
+        server.on_client_connect(self._on_connect)
+        server.on_client_disconnect(self._on_disconnect)
+        self._thread = threading.Thread(target=self._run, name="dacoop-viewer-render", daemon=True)
+        self._thread.start()
+
+    # -- producer side (any thread) --------------------------------------------------------
+
+    @property
+    def client_count(self) -> int:
+        return self._clients
+
+    def submit(self, frame: Frame, text: str = "") -> None:
+        """Hand over the newest frame; returns at once (an older frame not yet drawn is dropped)."""
+        self._slot = (frame, text)
+        self._wake.set()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._wake.set()
+        self._thread.join(timeout=2.0)
+
+    # -- GUI --------------------------------------------------------------------------------
+
+    def _build_gui(self) -> None:
+        gui = self.server.gui
+        with gui.add_folder("Episode", order=2):
+            self._status = gui.add_markdown("waiting for the first frame")
+            self._q_grid = gui.add_html(q_grid_html(None))
+        with gui.add_folder("Show", order=6, expand_by_default=False):
+            for layer in LAYERS:
+                box = gui.add_checkbox(LAYER_LABELS[layer], initial_value=self.shown[layer])
+                box.on_update(lambda event, layer=layer: self._request(layer, event.target.value))
+
+    def _request(self, layer: str, visible: bool) -> None:
+        self._changes.put((layer, bool(visible)))
+        self._wake.set()
+
+    def _on_connect(self, client: viser.ClientHandle) -> None:
+        with self._clients_lock:
+            self._clients += 1
+        if self._arena is not None:
+            set_top_down(client.camera, self._arena)
+        self._wake.set()  # frames that came while nobody watched were not drawn
+
+    def _on_disconnect(self, client: viser.ClientHandle) -> None:
+        with self._clients_lock:
+            self._clients -= 1
+
+    # -- render thread ----------------------------------------------------------------------
+
+    def _run(self) -> None:
+        next_draw = next_panel = 0.0
+        panel_stale = False
+        while not self._stop.is_set():
+            timeout = max(0.0, next_panel - time.monotonic()) if panel_stale else 0.5
+            self._wake.wait(timeout=timeout)
+            self._wake.clear()
+            while not self._changes.empty():
+                layer, visible = self._changes.get()
+                self.shown[layer] = visible
+                if self._view is not None:
+                    self._view.set_visible(layer, visible)
+            if self._clients == 0:
+                continue
+            if self._slot is not None and self._slot is not self._drawn:
+                delay = next_draw - time.monotonic()
+                if delay > 0.0:
+                    time.sleep(delay)
+                self._drawn = self._slot
+                next_draw = time.monotonic() + self.min_interval_s
+                try:
+                    self._draw_scene(self._drawn[0])
+                except Exception:  # a bad frame must not stop the view for the frames after it
+                    traceback.print_exc(file=sys.stderr)
+                    continue
+                panel_stale = True
+            now = time.monotonic()
+            # A paused producer sends nothing more, so the last frame's text is put up when due.
+            if panel_stale and (now >= next_panel or self._drawn[0].snapshot.outcome is not None):
+                self._draw_panel(*self._drawn)
+                next_panel = now + 1.0 / PANEL_HZ
+                panel_stale = False
+
+    def _draw_scene(self, frame: Frame) -> None:
+        s = frame.snapshot
+        view = self._view
+        if view is None or (view.arena is not s.arena and view.arena != s.arena) or view.n != len(s.pursuer_positions):
+            if view is not None:
+                view.remove()
+            self._view = SceneView(self.server, s.arena, len(s.pursuer_positions), self.shown)
+            if self._arena != s.arena:
+                self._arena = s.arena
+                set_top_down(self.server.initial_camera, s.arena)
+                for client in self.server.get_clients().values():
+                    set_top_down(client.camera, s.arena)
+        self._view.draw(frame)
+        self.frames_drawn += 1
+
+    def _draw_panel(self, frame: Frame, text: str) -> None:
+        s = frame.snapshot
+        self._status.content = (text + "\n\n" if text else "") + status_markdown(s)
+        self._q_grid.content = q_grid_html(frame.q_values, s.captured)
+
+
+class LiveView:
+    """A browser view of someone else's loop: cheap to ask, never blocks, skips frames freely."""
+
+    def __init__(self, host: str = "127.0.0.1", port: int = 8080, max_fps: float = MAX_FPS,
+                 title: str = "dacoop live"):
+        self.server = make_server(host, port, title)
+        self.renderer = Renderer(self.server, max_fps)
+        self._min_interval_s = 1.0 / max_fps
+        self._next_s = 0.0
+
+    @property
+    def url(self) -> str:
+        return server_url(self.server)
+
+    def wants_frame(self) -> bool:
+        """True when a browser is connected and the last frame is at least 1 / max_fps old."""
+        return self.renderer.client_count > 0 and time.monotonic() >= self._next_s
+
+    def publish(self, snapshot: Snapshot, text: str = "", q_values=None) -> None:
+        """Show this snapshot (and Markdown text above the panel); returns at once."""
+        self._next_s = time.monotonic() + self._min_interval_s
+        self.renderer.submit(Frame(snapshot, q_values), text)
+
+    def close(self) -> None:
+        self.renderer.close()
+        stop_server(self.server)

@@ -1,0 +1,43 @@
+"""What `dacoop view` can be started with: speeds, controllers, checkpoints, the ViewerConfig.
+
+Plain data with no viser import, so the command line can offer the choices cheaply.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+SPEEDS = {"0.1x": 0.1, "0.25x": 0.25, "0.5x": 0.5, "1x": 1.0, "2x": 2.0, "5x": 5.0, "10x": 10.0, "max": math.inf}
+"""Simulated time per wall time; "max" steps as fast as the machine goes."""
+CONTROLLERS = {"policy": "learned policy (DACOOP)", "apf": "fixed APF", "modified-apf": "modified APF",
+               "d3qn": "D3QN baseline"}
+"""Controller keys (the --controller choices) and their names in the browser."""
+DEFAULT_POLICY = "default"
+"""Checkpoint of the shipped DACOOP policy, as `dacoop.controllers.ControllerSpec` names it."""
+D3QN_POLICY = "d3qn"
+"""Checkpoint of the shipped D3QN baseline (24 headings), as `dacoop.policy` names it."""
+
+
+@dataclass(frozen=True)
+class ViewerConfig:
+    """How the viewer starts; all but host, port and record_dir can be changed from the browser."""
+
+    arena: str = "training"
+    """Shipped arena name or path of an arena JSON file (watched for changes)."""
+    n_pursuers: int | None = None
+    """None: the arena's default team size."""
+    controller: str | None = None
+    """A CONTROLLERS key; None: the learned policy if its checkpoint loads, else fixed APF."""
+    eta: float = 0.15
+    lam: float = 0.5
+    policy: str = DEFAULT_POLICY
+    d3qn_policy: str = D3QN_POLICY
+    seed: int = 0
+    speed: str = "1x"
+    record_dir: str | None = None
+    """Save every finished episode here (recording file and HTML page)."""
+    host: str = "127.0.0.1"
+    port: int = 8080
+    end_pause_s: float = 1.5
+    """How long a finished episode stays on screen before the next starts (0 at "max" speed)."""

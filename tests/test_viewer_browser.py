@@ -1,0 +1,320 @@
+"""The viewer in a real browser: Debian chromium driven by playwright, software WebGL.
+
+One browser and one viewer serve the whole module; the tests run in file order, each leaving
+the viewer paused. The viewer watches a copy of the training arena in a temporary folder,
+which the arena tests break and fix. The first test writes docs/viewer-screenshot.png.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+CHROMIUM = Path("/usr/bin/chromium")
+if not CHROMIUM.exists():
+    pytest.skip("chromium is not installed (apt-get install -y chromium): browser tests skipped",
+                allow_module_level=True)
+sync_api = pytest.importorskip("playwright.sync_api", reason="the playwright package is not installed")
+
+from PIL import Image  # noqa: E402
+
+from dacoop.viewer.app import Viewer  # noqa: E402
+from dacoop.viewer.live import LAYER_LABELS  # noqa: E402
+from dacoop.viewer.scene import CAMERA_FOV_RAD, CAPTURED, EVADER_COLOR, PURSUER, top_down_camera  # noqa: E402
+from dacoop.viewer.settings import ViewerConfig  # noqa: E402
+from dacoop.viewer.teleop import TURN_STEP_RAD  # noqa: E402
+
+REPO = Path(__file__).resolve().parent.parent
+SCREENSHOT = REPO / "docs" / "viewer-screenshot.png"
+WIDTH, HEIGHT = 1280, 800
+FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader",
+         "--disable-background-networking", "--disable-component-update", "--disable-sync", "--no-first-run"]
+NODE_XY = """name => { const n = window.__viserMutable.nodeRefFromName[name];
+                       return n ? [n.position.x, n.position.y] : null; }"""
+
+
+def wait_until(condition, timeout_s: float = 10.0, what: str = "condition"):
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        value = condition()
+        if value:
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+
+@pytest.fixture(scope="module")
+def arena_file(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("arena") / "lab.json"
+    shutil.copy(REPO / "arenas" / "training.json", path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def viewer(arena_file):
+    viewer = Viewer(ViewerConfig(arena=str(arena_file), port=0, seed=3, speed="5x")).start()
+    yield viewer
+    viewer.close()
+
+
+@pytest.fixture(scope="module")
+def page(viewer):
+    with sync_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), args=FLAGS)
+        page = browser.new_page(viewport={"width": WIDTH, "height": HEIGHT})
+        page.goto(viewer.url)
+        page.wait_for_function("!document.body.innerText.includes('Connecting...')", timeout=30_000)
+        page.wait_for_function("window.__viserMutable?.nodeRefFromName?.['/robots/0'] !== undefined", timeout=30_000)
+        yield page
+        browser.close()
+
+
+def latest(viewer):
+    return viewer._frames[-1].snapshot
+
+
+def browser_xy(page, name: str) -> np.ndarray:
+    return np.array(page.evaluate(NODE_XY, name))
+
+
+def robots_match(page, viewer) -> bool:
+    s = latest(viewer)
+    positions = {**{f"/robots/{i}": p for i, p in enumerate(s.pursuer_positions)}, "/robots/evader": s.evader_position}
+    return all(np.allclose(browser_xy(page, name), xy, atol=1e-6) for name, xy in positions.items())
+
+
+def px_per_m(arena) -> float:
+    """Scale of the floor in the page under the top-down camera (vertical field of view)."""
+    (_, _, distance_m), _ = top_down_camera(arena)
+    return (HEIGHT / 2) / (distance_m * math.tan(CAMERA_FOV_RAD / 2))
+
+
+def pixel(arena, xy) -> tuple[int, int]:
+    """Where a floor point appears in the page: the top-down camera's perspective projection."""
+    (cx, cy, _), _ = top_down_camera(arena)
+    scale = px_per_m(arena)
+    return round(WIDTH / 2 + (xy[0] - cx) * scale), round(HEIGHT / 2 - (xy[1] - cy) * scale)
+
+
+def click_button(page, name: str) -> None:
+    page.get_by_role("button", name=name, exact=True).click()
+
+
+def pause(page, viewer) -> None:
+    click_button(page, "Pause")
+    wait_until(lambda: not viewer.playing, what="the simulation to pause")
+    wait_until(lambda: robots_match(page, viewer), what="the browser to show the paused state")
+
+
+def share_of_colour(image: np.ndarray, arena, xy, colour) -> float:
+    """Share of the pixels within 8 cm of the floor point xy that show this colour."""
+    x, y = pixel(arena, xy)
+    r = round(0.08 * px_per_m(arena))
+    patch = image[y - r:y + r + 1, x - r:x + r + 1].astype(int)
+    yy, xx = np.mgrid[-r:r + 1, -r:r + 1]
+    close = (np.abs(patch - np.array(colour)) <= 30).all(axis=2)
+    return close[xx**2 + yy**2 <= r**2].mean()
+
+
+def set_checkbox(page, label: str, checked: bool) -> None:
+    box = page.get_by_label(label, exact=True)
+    if box.is_checked() != checked:
+        box.click()
+
+
+def test_page_connects_and_shows_the_robots(page, viewer):
+    time.sleep(2.0)  # 5x speed: about 100 steps, so arrows and trails show in the screenshot
+    pause(page, viewer)
+    page.get_by_text("Software WebGL rendering detected").locator("xpath=../..").locator("button").click()
+    time.sleep(2.5)  # the scene fades in
+    SCREENSHOT.parent.mkdir(exist_ok=True)
+    page.screenshot(path=str(SCREENSHOT))
+
+    # Labels and arrows drawn over a robot would hide its colour: switch them off to look.
+    page.get_by_text("Show", exact=True).click()
+    toggled = [LAYER_LABELS[layer] for layer in ("labels", "F_a", "F_r", "F_in", "F")]
+    for label in toggled:
+        set_checkbox(page, label, False)
+    wait_until(lambda: not any(page.evaluate(f"window.__viserMutable.nodeRefFromName['{name}'].visible")
+                               for name in ("/forces/F_a", "/forces/F_r", "/forces/F_in", "/forces/F")),
+               what="the arrows to hide")
+    time.sleep(0.5)
+    image = np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB"))
+    s = latest(viewer)
+    for xy, captured in zip(s.pursuer_positions, s.captured):
+        assert share_of_colour(image, s.arena, xy, CAPTURED if captured else PURSUER) > 0.6
+    assert share_of_colour(image, s.arena, s.evader_position, EVADER_COLOR) > 0.6
+    assert np.linalg.norm(s.pursuer_positions - [0.2, 2.5], axis=1).min() > 0.3
+    assert share_of_colour(image, s.arena, (0.2, 2.5), PURSUER) == 0.0  # bare floor is not robot-coloured
+    for label in toggled:
+        set_checkbox(page, label, True)
+    wait_until(lambda: page.evaluate("window.__viserMutable.nodeRefFromName['/forces/F_r'].visible"),
+               what="the arrows to show again")
+
+
+def test_browser_positions_match_the_simulation(page, viewer):
+    s = latest(viewer)
+    for i, xy in enumerate(s.pursuer_positions):
+        np.testing.assert_allclose(browser_xy(page, f"/robots/{i}"), xy, atol=1e-6)
+    np.testing.assert_allclose(browser_xy(page, "/robots/evader"), s.evader_position, atol=1e-6)
+
+
+def test_pause_and_step_from_the_gui(page, viewer):
+    step = viewer.env.step_count
+    time.sleep(0.5)
+    assert viewer.env.step_count == step  # paused
+    before = browser_xy(page, "/robots/0")
+    click_button(page, "Step")
+    wait_until(lambda: viewer.env.step_count == step + 1, what="one step")
+    wait_until(lambda: robots_match(page, viewer), what="the browser to show the step")
+    assert not np.allclose(browser_xy(page, "/robots/0"), before)
+    time.sleep(0.3)
+    assert viewer.env.step_count == step + 1 and not viewer.playing
+    click_button(page, "Play")
+    wait_until(lambda: viewer.env.step_count > step + 3, what="playing again")
+    pause(page, viewer)
+
+
+def test_scene_click_steers_a_taken_over_pursuer(page, viewer):
+    page.get_by_label("Take over").click()
+    page.get_by_role("option", name="pursuer 0", exact=True).click()
+    wait_until(lambda: viewer.teleop is not None and viewer.teleop.agent == 0, what="teleop of pursuer 0")
+    wait_until(lambda: page.evaluate("window.__viserMutable.nodeRefFromName['/robots/0/teleop'].visible"),
+               what="the teleop mark")
+    target = np.array([1.2, 2.0])
+    page.mouse.click(*pixel(viewer.env.arena, target))
+    wait_until(lambda: viewer.teleop.target is not None, what="the clicked target")
+    np.testing.assert_allclose(viewer.teleop.target, target, atol=0.02)  # a pixel is about 7 mm
+    start = latest(viewer).pursuer_positions[0]
+    step = viewer.env.step_count
+    for k in range(1, 4):
+        click_button(page, "Step")
+        wait_until(lambda k=k: viewer.env.step_count == step + k, what="a teleop step")
+    wait_until(lambda: robots_match(page, viewer), what="the browser to follow")
+    s = latest(viewer)
+    assert s.controlled == (0,)
+    expected = (viewer.teleop.target - start) / np.linalg.norm(viewer.teleop.target - start)
+    np.testing.assert_allclose(s.pursuer_headings[0], expected, atol=0.05)
+
+
+def test_hotkey_turns_the_taken_over_pursuer(page, viewer):
+    heading = latest(viewer).pursuer_headings[0].copy()
+    page.mouse.move(5, HEIGHT - 5)
+    page.keyboard.press("j")
+    wait_until(lambda: viewer.teleop.target is None, what="the turn key")
+    c, s_ = math.cos(TURN_STEP_RAD), math.sin(TURN_STEP_RAD)
+    turned = np.array([c * heading[0] - s_ * heading[1], s_ * heading[0] + c * heading[1]])
+    np.testing.assert_allclose(viewer.teleop.heading, turned, atol=1e-9)
+    step = viewer.env.step_count
+    click_button(page, "Step")
+    wait_until(lambda: viewer.env.step_count == step + 1, what="a step")
+    np.testing.assert_allclose(latest(viewer).pursuer_headings[0], turned, atol=1e-9)
+    page.keyboard.press("k")  # stop
+    wait_until(lambda: not viewer.teleop.moving, what="the stop key")
+    position = latest(viewer).pursuer_positions[0].copy()
+    click_button(page, "Step")
+    wait_until(lambda: viewer.env.step_count == step + 2, what="a step")
+    np.testing.assert_allclose(latest(viewer).pursuer_positions[0], position, atol=1e-9)
+    assert viewer._episode_teleop
+    click_button(page, "Release")
+    wait_until(lambda: viewer.teleop is None, what="the release")
+
+
+def notification(page, title: str):
+    """The browser notification with this title (the panel repeats the message elsewhere)."""
+    return page.locator(".mantine-Notification-root", has_text=title)
+
+
+def test_broken_arena_file_notifies_and_the_old_arena_runs_on(page, viewer, arena_file):
+    good = json.loads(arena_file.read_text())
+    broken = json.loads(json.dumps(good))
+    broken["obstacles"][0]["x_m"] = [1.55, 0.90]
+    arena = viewer.env.arena
+    arena_file.write_text(json.dumps(broken))
+    note = notification(page, "Arena file error")
+    note.wait_for(timeout=10_000)
+    assert f"{arena_file}: obstacles[0].x_m: need lo < hi, got [1.55, 0.9]" in note.inner_text()
+    step = viewer.env.step_count
+    click_button(page, "Play")
+    wait_until(lambda: viewer.env.step_count > step + 3, what="the old arena to keep running")
+    pause(page, viewer)
+    assert viewer.env.arena is arena and viewer.pending_arena is None
+    click_button(page, "Reset")  # a new episode: still the last good arena
+    wait_until(lambda: viewer.env.step_count == 0, what="the reset")
+    assert viewer.env.arena is arena
+
+
+def test_fixed_arena_file_reloads_at_the_next_episode(page, viewer, arena_file):
+    fixed = json.loads(arena_file.read_text())
+    fixed["obstacles"][0]["x_m"] = [0.90, 1.55]
+    fixed["obstacles"].append({"type": "circle", "name": "post", "center_m": [0.5, 2.5], "radius_m": 0.15})
+    arena_file.write_text(json.dumps(fixed))
+    wait_until(lambda: viewer.pending_arena is not None, what="the fixed file to load")
+    assert len(viewer.env.arena.obstacles) == 5  # the running episode is left alone
+    click_button(page, "Reset")
+    wait_until(lambda: len(viewer.env.arena.obstacles) == 6, what="the new arena")
+    page.wait_for_function("window.__viserMutable.nodeRefFromName['/arena/obstacles/5'] !== undefined",
+                           timeout=10_000)
+    np.testing.assert_allclose(browser_xy(page, "/arena/obstacles/5"), (0.5, 2.5), atol=1e-6)
+    assert "arena file error" not in viewer._panel_text()
+
+
+def _open(browser_page, url: str):
+    other = browser_page.context.browser.new_page(viewport={"width": WIDTH, "height": HEIGHT})
+    other.goto(url)
+    other.wait_for_function("window.__viserMutable?.nodeRefFromName?.['/robots/0'] !== undefined", timeout=30_000)
+    return other
+
+
+def test_a_second_browser_gets_the_scene_and_leaving_changes_nothing(page, viewer):
+    other = _open(page, viewer.url)
+    wait_until(lambda: robots_match(other, viewer), what="the second browser to show the current state")
+    assert len(viewer.server.get_clients()) == 2
+    position, _ = top_down_camera(viewer.env.arena)
+    wait_until(lambda: all(np.allclose(c.camera.position, position, atol=1e-3)
+                           for c in viewer.server.get_clients().values()), what="top-down cameras")
+    other.close()
+    wait_until(lambda: len(viewer.server.get_clients()) == 1, what="the second browser to leave")
+    step = viewer.env.step_count
+    click_button(page, "Step")
+    wait_until(lambda: viewer.env.step_count == step + 1, what="a step")
+    wait_until(lambda: robots_match(page, viewer), what="the first browser to follow")
+
+
+def test_live_view_draws_what_a_loop_publishes(page):
+    from dacoop.controllers import FixedApf
+    from dacoop.env import PursuitEnv
+    from dacoop.viewer.live import LiveView
+
+    view = LiveView(port=0)
+    try:
+        assert not view.wants_frame()
+        env, controller = PursuitEnv("training", 4), FixedApf(0.15, 0.5)
+        obs, _ = env.reset(seed=2)
+        other = page.context.browser.new_page(viewport={"width": WIDTH, "height": HEIGHT})
+        other.goto(view.url)
+        wait_until(view.wants_frame, what="LiveView to want a frame")
+        published, start = 0, time.monotonic()
+        for _ in range(60):
+            obs, *_ = controller.step(env, obs)
+            if view.wants_frame():
+                view.publish(env.snapshot(), "training episode 1")
+                published += 1
+            time.sleep(0.005)
+        assert 1 <= published <= 30 * (time.monotonic() - start) + 1  # at most 30 a second
+        view.publish(env.snapshot(), "training episode 1")
+        s = env.snapshot()
+        wait_until(lambda: other.evaluate(NODE_XY, "/robots/3") is not None
+                   and np.allclose(browser_xy(other, "/robots/3"), s.pursuer_positions[3], atol=1e-6),
+                   what="the published frame")
+        other.wait_for_function("document.body.innerText.includes('training episode 1')", timeout=10_000)
+        other.close()
+    finally:
+        view.close()
