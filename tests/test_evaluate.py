@@ -1,0 +1,66 @@
+"""Evaluation statistics, controllers, and the eval command line."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from dacoop import PursuitEnv
+from dacoop.controllers import ControllerSpec, ModifiedApf
+from dacoop.evaluate import EnvSpec, episode_seed, evaluate, wilson_interval
+from tests.conftest import make_arena
+
+
+def test_wilson_interval_by_hand():
+    # k = 5 of n = 20, z = 1.96: centre (0.25 + 3.8416/40) / (1 + 3.8416/20) = 0.29028,
+    # half-width 1.96 sqrt(0.25 * 0.75 / 20 + 3.8416 / 1600) / 1.19208 = 0.17842.
+    lo, hi = wilson_interval(5, 20)
+    assert lo == pytest.approx(0.11186, abs=1e-4)
+    assert hi == pytest.approx(0.46871, abs=1e-4)
+    # 0 of 1000: z^2 / (n + z^2) = 3.8416 / 1003.8416 = 0.00383 above, nothing below.
+    assert wilson_interval(0, 1000) == pytest.approx((0.0, 0.00383), abs=1e-5)
+
+
+def test_episode_seeds_are_distinct_across_evaluation_seeds():
+    a = {episode_seed(0, k) for k in range(1000)}
+    b = {episode_seed(1, k) for k in range(1000)}
+    assert len(a) == 1000 and not a & b
+
+
+def test_results_do_not_depend_on_the_number_of_workers():
+    spec = ControllerSpec("apf", 0.15, 0.5)
+    one = evaluate(EnvSpec("training", 3), spec, 4, seed=7)
+    two = evaluate(EnvSpec("training", 3), spec, 4, seed=7, workers=2)
+    assert one.episodes == two.episodes
+
+
+def test_modified_apf_scales_parameters_linearly_with_distance():
+    env = PursuitEnv(make_arena(), n_pursuers=2)
+    obs, _ = env.reset(seed=0, options={"pursuers": [[1.8, 0.5], [1.8, 3.5]], "evader": [1.8, 4.5]})
+    ModifiedApf(0.3, 2.0).step(env, obs, {"evader": (0, 0)})
+    snap = env.snapshot()
+    # Pursuer 0 is 4 m away (beyond 2 m: full strength); pursuer 1 is 1 m away: half.
+    np.testing.assert_allclose(snap.eta, [0.3, 0.15])
+    np.testing.assert_allclose(snap.lam, [2.0, 1.0])
+
+
+def test_eval_command_writes_json(tmp_path):
+    out = tmp_path / "apf.json"
+    proc = subprocess.run([sys.executable, "-m", "dacoop.cli", "eval", "--controller", "apf", "--episodes", "3",
+                           "--arena", "validation", "--quiet", "--json", str(out)], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert "success" in proc.stdout and "95 % CI" in proc.stdout
+    data = json.loads(out.read_text())
+    assert data["episodes"] == 3 and data["arena"] == "validation"
+    assert sum(data[o]["count"] for o in ("success", "collision", "timeout")) == 3
+
+
+def test_eval_command_names_a_bad_arena(tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"name": "x"')
+    proc = subprocess.run([sys.executable, "-m", "dacoop.cli", "eval", "--controller", "apf", "--episodes", "1",
+                           "--arena", str(bad), "--quiet"], capture_output=True, text=True)
+    assert proc.returncode == 1
+    assert "bad.json" in proc.stderr and "invalid JSON" in proc.stderr
