@@ -349,8 +349,11 @@ def open_session(lab: Lab, *, controller_spec: ControllerSpec | None = None, con
     env = PursuitEnv(lab.arena_model, len(lab.pursuers()), mode="eval", action_space=action_space,
                      world=world, backend=backend)
     evader_start = lab.simulated_evader.start_m if lab.simulated_evader else None
-    return Session(env, controller, backend, lab=lab, view=view, evader_start=evader_start, seed=seed,
-                   max_duration_s=max_duration_s, startup_timeout_s=lab.safety.startup_timeout_s, on_tick=on_tick)
+    session = Session(env, controller, backend, lab=lab, view=view, evader_start=evader_start, seed=seed,
+                      max_duration_s=max_duration_s, startup_timeout_s=lab.safety.startup_timeout_s, on_tick=on_tick)
+    if view is not None and hasattr(view, "add_operator_controls"):
+        view.add_operator_controls(env.n, session.estop, session.teleop, session.release)
+    return session
 
 
 def run_session(session: Session) -> RunResult:

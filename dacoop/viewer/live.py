@@ -32,8 +32,10 @@ import viser
 from dacoop.env import Snapshot
 from dacoop.viewer.panel import q_grid_html, status_markdown
 from dacoop.viewer.scene import CAMERA_FOV_RAD, LAYERS, Frame, SceneView, top_down_camera
+from dacoop.viewer.teleop import HOTKEYS, TURN_STEP_RAD
 
 MAX_FPS = 30.0
+TELEOP_REPEAT_S = 0.2
 PANEL_HZ = 5.0
 """Panel text changes every step; more than a few updates a second is unreadable anyway."""
 LAYER_LABELS = {"sensing": "Sensing range (2 m)", "trails": "Trails", "labels": "Labels",
@@ -217,6 +219,7 @@ class LiveView:
         self.renderer = Renderer(self.server, max_fps)
         self._min_interval_s = 1.0 / max_fps
         self._next_s = 0.0
+        self._closed = threading.Event()
 
     @property
     def url(self) -> str:
@@ -226,11 +229,83 @@ class LiveView:
         """True when a browser is connected and the last frame is at least 1 / max_fps old."""
         return self.renderer.client_count > 0 and time.monotonic() >= self._next_s
 
+    @property
+    def client_count(self) -> int:
+        """Browsers connected now."""
+        return self.renderer.client_count
+
     def publish(self, snapshot: Snapshot, text: str = "", q_values=None) -> None:
         """Show this snapshot (and Markdown text above the panel); returns at once."""
         self._next_s = time.monotonic() + self._min_interval_s
+        self._last = snapshot
         self.renderer.submit(Frame(snapshot, q_values), text)
 
+    def add_operator_controls(self, n_pursuers: int, estop, teleop, release) -> None:
+        """An e-stop button and teleop of any agent, for a loop that drives real robots.
+
+        estop(), teleop(agent, heading_xy) and release(agent) are the loop's thread-safe
+        commands (dacoop.robots.loop.Session); see OperatorControls.
+        """
+        gui = self.server.gui
+        controls = OperatorControls(n_pursuers, teleop, release, lambda: getattr(self, "_last", None))
+        with gui.add_folder("Robots"):
+            stop = gui.add_button("E-STOP all robots", color="red")
+            pick = gui.add_dropdown("Take over", ("nobody", *controls.agents))
+        stop.on_click(lambda _: estop())
+        pick.on_update(lambda _: controls.take_over(pick.value))
+        gui.add_command("Robot: turn left", hotkey=HOTKEYS["left"]).on_trigger(lambda _: controls.turn(+1))
+        gui.add_command("Robot: turn right", hotkey=HOTKEYS["right"]).on_trigger(lambda _: controls.turn(-1))
+        gui.add_command("Robot: stop / go", hotkey=HOTKEYS["stop_go"]).on_trigger(lambda _: controls.toggle())
+
+        def repeat() -> None:
+            while not self._closed.is_set():
+                controls.send()
+                self._closed.wait(TELEOP_REPEAT_S)
+
+        threading.Thread(target=repeat, name="dacoop-operator", daemon=True).start()
+
     def close(self) -> None:
+        self._closed.set()
         self.renderer.close()
         stop_server(self.server)
+
+
+class OperatorControls:
+    """Teleop of one agent of a real-robot loop, from GUI events (thread-safe).
+
+    take_over(name) picks "pursuer i", "evader" or "nobody" (releasing the previous agent);
+    turn(+1 / -1) turns the held heading by TURN_STEP_RAD; toggle() stops or restarts it;
+    send() re-sends the held heading (the loop lets teleop lapse unless it is repeated).
+    A taken-over agent starts along its last published heading.
+    """
+
+    def __init__(self, n_pursuers: int, teleop, release, last_snapshot):
+        self.agents = {f"pursuer {i}": i for i in range(n_pursuers)} | {"evader": "evader"}
+        self._teleop, self._release, self._last = teleop, release, last_snapshot
+        self._lock = threading.Lock()
+        self.agent, self.angle_rad, self.moving = None, math.pi / 2, True
+
+    def take_over(self, name: str) -> None:
+        agent = self.agents.get(name)
+        with self._lock:
+            previous, self.agent, self.moving = self.agent, agent, True
+            snap = self._last()
+            if agent is not None and snap is not None:
+                h = snap.evader_heading if agent == "evader" else snap.pursuer_headings[agent]
+                self.angle_rad = math.atan2(h[1], h[0])
+        if previous is not None and previous != agent:
+            self._release(previous)
+
+    def turn(self, sense: int) -> None:
+        with self._lock:
+            self.angle_rad += sense * TURN_STEP_RAD
+
+    def toggle(self) -> None:
+        with self._lock:
+            self.moving = not self.moving
+
+    def send(self) -> None:
+        with self._lock:
+            agent, angle, moving = self.agent, self.angle_rad, self.moving
+        if agent is not None:
+            self._teleop(agent, (math.cos(angle), math.sin(angle)) if moving else (0.0, 0.0))
