@@ -80,3 +80,43 @@ def test_resume_refuses_a_different_configuration(tmp_path):
         train(config, progress=False)
     with pytest.raises(ValueError, match="own configuration"):
         train(config, resume=True, progress=False)
+
+
+@pytest.mark.slow
+def test_a_short_run_on_a_small_arena_beats_random_actions(tmp_path):
+    from dacoop.evaluate import episode_seed
+    from dacoop.policy import PolicyController, load_policy
+    from tests.conftest import make_arena
+
+    arena = make_arena(size=(2.4, 2.4), pursuer_region=((0.2, 2.2), (0.2, 0.5)),
+                       evader_region=((0.2, 2.2), (1.9, 2.2)), default_pursuers=2, name="small")
+    arena_file = tmp_path / "small.json"
+    arena_file.write_text(arena.model_dump_json(by_alias=True))
+    recipe = dataclasses.replace(RECIPES["fast"], episodes=160, n_envs=4, replay_capacity=50_000,
+                                 learning_starts=2000, epsilon_decay_episodes=100)
+    config = TrainConfig(out=str(tmp_path / "run"), arena=str(arena_file), n_pursuers=2, recipe=recipe,
+                         checkpoint_every=1000, state_every=40, eval_episodes=0)
+    run = train(config, progress=False)
+
+    from dacoop import PursuitEnv
+
+    env = PursuitEnv(arena, 2, mode="eval")
+    learned = PolicyController(load_policy(run / "last.pt"))
+    rng = np.random.default_rng(0)
+
+    class Random:
+        def step(self, env, obs, overrides=None):
+            return env.step(rng.integers(0, 24, 2), overrides)
+
+    def successes(controller):
+        wins = 0
+        for k in range(40):
+            obs, _ = env.reset(seed=episode_seed(99, k))
+            while True:
+                obs, _, terminated, truncated, info = controller.step(env, obs)
+                if terminated or truncated:
+                    wins += info["outcome"] == "success"
+                    break
+        return wins
+
+    assert successes(learned) > successes(Random()) + 4
