@@ -5,7 +5,10 @@ a full replay of 1e6 three-pursuer transitions (width 9), forward and backward t
 online and target networks, an Adam step, and the priority update. Acting is one forward
 pass for the 3 pursuers, through torch and through the numpy copy of the weights.
 
-    python benchmarks/learner_speed.py [--updates 2000] [--threads 1]
+It also plays evaluation episodes (training arena, 3 pursuers) with the network acting for
+all pursuers in one batched pass, and prints environment steps per second.
+
+    python benchmarks/learner_speed.py [--updates 2000] [--threads 1] [--eval-steps 20000]
 
 The last line is `ms_per_update X`, X the fastest of 10 blocks of updates (the line before
 it gives their mean).
@@ -55,10 +58,29 @@ def microseconds(fn, repeats: int) -> float:
     return best / repeats * 1e6
 
 
+def eval_steps_per_s(policy: Policy, steps: int) -> float:
+    """Evaluation-mode steps per second with the policy acting (untrained weights: the cost is the same)."""
+    from dacoop import PursuitEnv
+    from dacoop.evaluate import episode_seed
+    from dacoop.policy import PolicyController
+
+    env, controller = PursuitEnv("training", N_PURSUERS, mode="eval"), PolicyController(policy)
+    obs, _ = env.reset(seed=episode_seed(0, 0))
+    episodes = 1
+    start = time.perf_counter()
+    for _ in range(steps):
+        obs, _, terminated, truncated, _ = controller.step(env, obs)
+        if terminated or truncated:
+            obs, _ = env.reset(seed=episode_seed(0, episodes))
+            episodes += 1
+    return steps / (time.perf_counter() - start)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--updates", type=int, default=2000, help="timed updates")
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
+    parser.add_argument("--eval-steps", type=int, default=20000, help="evaluation steps with the network acting")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
@@ -71,6 +93,8 @@ def main() -> None:
     for backend in ("torch", "numpy"):
         policy = Policy(learner.online, metadata, backend)
         print(f"act_us_{backend} {microseconds(lambda: policy.act(obs3), 2000):.1f}")
+
+    print(f"eval_steps_per_s {eval_steps_per_s(Policy(learner.online, metadata), args.eval_steps):.0f}")
 
     indices, batch, weights = replay.sample(BATCH, 0.4, rng)
     td, _ = learner.update(batch, weights)
