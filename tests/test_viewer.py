@@ -267,7 +267,8 @@ def test_html_page_embeds_the_episode():
 
 @pytest.fixture
 def viewer(tmp_path):
-    viewer = Viewer(ViewerConfig(port=0, seed=7, record_dir=str(tmp_path / "rec"), end_pause_s=0.0)).start()
+    viewer = Viewer(ViewerConfig(port=0, seed=7, controller="apf", record_dir=str(tmp_path / "rec"),
+                                 end_pause_s=0.0)).start()
     viewer.commands.put(("pause",))
     viewer.commands.put(("reset",))  # it may have stepped before the pause
     wait_until(lambda: viewer.commands.empty() and not viewer.playing and len(viewer._frames) == 1, what="pause")

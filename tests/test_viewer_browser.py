@@ -59,7 +59,7 @@ def arena_file(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def viewer(arena_file):
-    viewer = Viewer(ViewerConfig(arena=str(arena_file), port=0, seed=3, speed="5x")).start()
+    viewer = Viewer(ViewerConfig(arena=str(arena_file), port=0, seed=3, speed="5x", controller="apf")).start()
     yield viewer
     viewer.close()
 
