@@ -100,7 +100,7 @@ def pct(summary: dict | None) -> str:
 
 def add_report_parser(subparsers) -> None:
     parser = subparsers.add_parser("report", help="turn runs and evaluations into docs/results.md with figures")
-    parser.add_argument("--run", action="append", default=[], help="LABEL=RUN_FOLDER (repeatable)")
+    parser.add_argument("--run", dest="runs", action="append", default=[], help="LABEL=RUN_FOLDER (repeatable)")
     parser.add_argument("--evals", default="runs/eval", help="folder of `dacoop eval --json` files")
     parser.add_argument("--out", default="docs")
     parser.set_defaults(run=report)
@@ -109,7 +109,7 @@ def add_report_parser(subparsers) -> None:
 def report(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    runs = {label: Path(path) for label, path in (r.split("=", 1) for r in args.run)}
+    runs = {label: Path(path) for label, path in (r.split("=", 1) for r in args.runs)}
     evals = load_evals(Path(args.evals))
 
     apf = evals.get(("modified", "training", 3))
@@ -126,7 +126,7 @@ def report(args: argparse.Namespace) -> int:
     bars(["arena (a) training", "arena (b) validation"], arena_series, "3 pursuers: training against validation arena",
          out / "arenas.png")
 
-    lines = ["# Results", "", "Made by `dacoop report " + " ".join(f"--run {r}" for r in args.run)
+    lines = ["# Results", "", "Made by `dacoop report " + " ".join(f"--run {r}" for r in args.runs)
              + f" --evals {args.evals}`. Success rates over 1000 evaluation episodes with 95 % intervals "
              "unless noted.", "", "## Training against validation arena (3 pursuers)", "",
              "| controller | arena (a) | paper | arena (b) | paper |", "|---|---|---|---|---|"]
