@@ -36,15 +36,17 @@ def main() -> None:
     actions = rng.integers(0, N_ACTIONS, (args.steps, args.pursuers))
     env.reset(seed=0)
     episodes = 1
-    start = time.perf_counter()
+    start, start_cpu = time.perf_counter(), time.process_time()
     for a in actions:
         _, _, terminated, truncated, _ = env.step(a)
         if terminated or truncated:
             env.reset()
             episodes += 1
-    elapsed = time.perf_counter() - start
+    elapsed, cpu = time.perf_counter() - start, time.process_time() - start_cpu
     print(f"arena {args.arena}, {args.pursuers} pursuers, {args.steps} steps, {episodes} episodes")
-    print(f"env_steps_per_s {args.steps / elapsed:.0f}  ({elapsed / args.steps * 1e6:.1f} us/step, incl. resets)")
+    # On a busy machine wall time includes waiting for a core; CPU time is what the step costs.
+    print(f"per CPU second: {args.steps / cpu:.0f} steps ({cpu / args.steps * 1e6:.1f} us/step)")
+    print(f"env_steps_per_s {args.steps / elapsed:.0f}  ({elapsed / args.steps * 1e6:.1f} us/step wall, incl. resets)")
 
     # Per-part costs, each timed on the state the run ended in.
     env.reset(seed=1)
