@@ -344,6 +344,8 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
                 last_t, last_updates = now, learner.updates
         state.wall_s = wall_at_start + time.perf_counter() - session_start
         metrics.flush()
+        # A resumed run acts with the saved weights, so the uninterrupted one must too.
+        policy.refresh()
         _save_state(run, state, learner, replay)
     save_checkpoint(run / "last.pt", learner.online, _metadata(config, state.episodes, None))
     bar.close()
