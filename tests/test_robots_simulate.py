@@ -74,7 +74,8 @@ def capture_lab():
 
 
 def test_pursuers_capture_the_simulated_evader_over_the_ptys():
-    report = Simulation(capture_lab(), seed=1).run(ControllerSpec("modified-apf", 0.15, 0.5), max_duration_s=20.0,
+    # The shipped DACOOP policy drives the fake robots (it captured in 4.8 s here).
+    report = Simulation(capture_lab(), seed=1).run(ControllerSpec("policy", policy="default"), max_duration_s=20.0,
                                                    out=quiet())
     assert report["outcome"] == "success", format_report(report)
     assert report["duration_s"] < 10.0
