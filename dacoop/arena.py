@@ -62,7 +62,7 @@ class ArenaError(ValueError):
                                    for path, reason in problems))
 
 
-class _GeometryProblems(ValueError):
+class GeometryProblems(ValueError):
     """Raised inside validation so the field paths of cross-field checks survive pydantic."""
 
     def __init__(self, problems: list[tuple[str, str]]):
@@ -188,7 +188,7 @@ class Arena(_Data):
     def _check_geometry(self) -> Arena:
         problems = _geometry_problems(self)
         if problems:
-            raise _GeometryProblems(problems)
+            raise GeometryProblems(problems)
         return self
 
     def max_pursuers(self) -> int:
@@ -321,11 +321,11 @@ def _field_path(loc: tuple[int | str, ...]) -> str:
     return path
 
 
-def _problems(error: ValidationError) -> list[tuple[str, str]]:
+def validation_problems(error: ValidationError) -> list[tuple[str, str]]:
     problems = []
     for e in error.errors(include_url=False):
         cause = e.get("ctx", {}).get("error")
-        if isinstance(cause, _GeometryProblems):
+        if isinstance(cause, GeometryProblems):
             problems.extend(cause.problems)
             continue
         path, kind, value = _field_path(e["loc"]), e["type"], e["input"]
@@ -357,20 +357,51 @@ def parse_arena(text: str | bytes, source: str = "<string>") -> Arena:
     try:
         return Arena.model_validate_json(text, strict=True)
     except ValidationError as error:
-        raise ArenaError(source, _problems(error)) from None
+        raise ArenaError(source, validation_problems(error)) from None
 
 
-def _arenas_dir() -> Traversable:
-    try:
-        return importlib.resources.files("dacoop.arenas")
-    except ModuleNotFoundError:
-        return _SOURCE_ARENAS
+class ShippedFiles:
+    """JSON files shipped in a top-level folder of the repository that installs as a package
+    (arenas/ as dacoop.arenas, labs/ as dacoop.labs), and how a source names one of them.
+
+    A string without a directory part or suffix is a shipped name; anything else is a path
+    (write ./lab for a file called lab).
+    """
+
+    def __init__(self, package: str, source_dir: Path, kind: str, exclude: tuple[str, ...] = ()):
+        self.package, self.source_dir, self.kind, self.exclude = package, source_dir, kind, exclude
+
+    def folder(self) -> Traversable:
+        try:
+            return importlib.resources.files(self.package)
+        except ModuleNotFoundError:
+            # Source checkouts and editable installs (see _SOURCE_ARENAS).
+            return self.source_dir
+
+    def names(self) -> list[str]:
+        return sorted(f.name[: -len(".json")] for f in self.folder().iterdir()
+                      if f.name.endswith(".json") and f.name not in self.exclude)
+
+    @staticmethod
+    def is_name(source: str | os.PathLike) -> bool:
+        return isinstance(source, str) and "/" not in source and os.sep not in source and not Path(source).suffix
+
+    def file(self, source: str | os.PathLike) -> Path:
+        """The file of a shipped name or a path; an unknown name raises ArenaError listing the shipped ones."""
+        if not self.is_name(source):
+            return Path(source)
+        if source not in self.names():
+            raise ArenaError(source, [("", f"no shipped {self.kind} of that name; shipped: {', '.join(self.names())} "
+                                           "(or give the path of a .json file)")])
+        return Path(str(self.folder().joinpath(f"{source}.json")))
+
+
+ARENAS = ShippedFiles("dacoop.arenas", _SOURCE_ARENAS, "arena", exclude=(SCHEMA_FILE,))
 
 
 def shipped_arenas() -> list[str]:
     """Names of the arenas shipped in arenas/ (the package dacoop.arenas)."""
-    return sorted(f.name[: -len(".json")] for f in _arenas_dir().iterdir()
-                  if f.name.endswith(".json") and f.name != SCHEMA_FILE)
+    return ARENAS.names()
 
 
 def load_arena(source: Arena | str | os.PathLike[str]) -> Arena:
@@ -380,13 +411,7 @@ def load_arena(source: Arena | str | os.PathLike[str]) -> Arena:
     """
     if isinstance(source, Arena):
         return source
-    if isinstance(source, str) and "/" not in source and os.sep not in source and not Path(source).suffix:
-        if source not in shipped_arenas():
-            raise ArenaError(source, [("", f"no shipped arena of that name; shipped: {', '.join(shipped_arenas())} "
-                                           "(or give the path of a .json file)")])
-        file = _arenas_dir().joinpath(f"{source}.json")
-    else:
-        file = Path(source)
+    file = ARENAS.file(source)
     try:
         data = file.read_bytes()
     except FileNotFoundError:

@@ -18,7 +18,6 @@ Heavy dependencies stay out: the conversions to tracking objects (`RobotSpec.rob
 
 from __future__ import annotations
 
-import importlib.resources
 import math
 import os
 from pathlib import Path
@@ -26,11 +25,10 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, model_validator
 
-from dacoop.arena import MAX_COORDINATE_M, ROBOT_RADIUS_M, Arena, ArenaError, _GeometryProblems, _problems, load_arena
+from dacoop.arena import (MAX_COORDINATE_M, ROBOT_RADIUS_M, Arena, ArenaError, GeometryProblems, ShippedFiles,
+                          load_arena, validation_problems)
 
 if TYPE_CHECKING:
-    from importlib.resources.abc import Traversable
-
     from dacoop.robots.tracking import CameraModel, ReferenceTag, RobotTag
 
 TAG_IDS = 587
@@ -245,7 +243,7 @@ class Lab(_Data):
     def _check_consistency(self) -> Lab:
         problems = _consistency_problems(self)
         if problems:
-            raise _GeometryProblems(problems)
+            raise GeometryProblems(problems)
         return self
 
     # -- derived -------------------------------------------------------------------------------
@@ -342,7 +340,7 @@ def parse_lab(text: str | bytes, source: str = "<string>", base_dir: str | os.Pa
     try:
         lab = Lab.model_validate_json(text, strict=True)
     except ValidationError as error:
-        raise LabError(source, _problems(error)) from None
+        raise LabError(source, validation_problems(error)) from None
     arena_ref = lab.arena
     if "/" in arena_ref or os.sep in arena_ref or Path(arena_ref).suffix:
         arena_ref = str(Path(base_dir or ".") / arena_ref)
@@ -358,26 +356,20 @@ def parse_lab(text: str | bytes, source: str = "<string>", base_dir: str | os.Pa
     return lab
 
 
-def _labs_dir() -> Traversable:
-    try:
-        return importlib.resources.files("dacoop.labs")
-    except ModuleNotFoundError:
-        return _SOURCE_LABS
+LABS = ShippedFiles("dacoop.labs", _SOURCE_LABS, "lab")
 
 
 def shipped_labs() -> list[str]:
     """Names of the lab files shipped in labs/."""
-    return sorted(f.name[: -len(".json")] for f in _labs_dir().iterdir() if f.name.endswith(".json"))
+    return LABS.names()
 
 
 def lab_file(source: str | os.PathLike) -> Path:
     """The path of a lab: a shipped name ("simulated-lab") or a file path, as load_arena resolves arenas."""
-    if isinstance(source, str) and "/" not in source and os.sep not in source and not Path(source).suffix:
-        if source not in shipped_labs():
-            raise LabError(source, [("", f"no shipped lab of that name; shipped: {', '.join(shipped_labs())} "
-                                         "(or give the path of a .json file)")])
-        return Path(str(_labs_dir().joinpath(f"{source}.json")))
-    return Path(source)
+    try:
+        return LABS.file(source)
+    except ArenaError as error:
+        raise LabError(error.source, error.problems) from None
 
 
 def load_lab(source: str | os.PathLike) -> Lab:
