@@ -35,7 +35,7 @@ import torch
 from tqdm import tqdm
 
 from dacoop.env import PursuitEnv
-from dacoop.evaluate import EnvSpec, episode_seed, play_episode
+from dacoop.evaluate import OUTCOMES, EnvSpec, EpisodeResult, EvalResult, episode_seed, play_episode
 from dacoop.learner import D3QNLearner
 from dacoop.policy import Policy, PolicyController, PolicyMetadata, QNetwork, save_checkpoint
 from dacoop.replay import PrioritizedReplay, atomic_file
@@ -173,17 +173,12 @@ def _metadata(config: TrainConfig, episodes: int, success: float | None) -> Poli
 
 
 def evaluate_policy(policy: Policy, config: TrainConfig, episodes: int, seed: int) -> dict:
-    """Greedy success rate of a policy over fixed evaluation episodes."""
+    """Greedy outcome rates and mean capture steps of a policy over fixed evaluation episodes."""
     env = EnvSpec(config.arena, config.n_pursuers, "eval", config.action_space).build()
     controller = PolicyController(policy)
-    outcomes, steps = [], []
-    for k in range(episodes):
-        outcome, n = play_episode(env, controller, episode_seed(seed, k))
-        outcomes.append(outcome)
-        steps.append(n)
-    success = [s for o, s in zip(outcomes, steps) if o == "success"]
-    return {"success": outcomes.count("success") / episodes, "collision": outcomes.count("collision") / episodes,
-            "timeout": outcomes.count("timeout") / episodes, "mean_capture_steps": float(np.mean(success)) if success else None}
+    result = EvalResult(controller.name, env.arena.name, env.n, seed)
+    result.episodes = [EpisodeResult(k, *play_episode(env, controller, episode_seed(seed, k))) for k in range(episodes)]
+    return {outcome: result.rate(outcome) for outcome in OUTCOMES} | {"mean_capture_steps": result.mean_capture_steps()}
 
 
 class _State:
