@@ -43,16 +43,16 @@ def _train(args: argparse.Namespace) -> int:
 
     from dacoop.train import RECIPES, TrainConfig, train
 
+    changes = {k: v for k, v in (("episodes", args.episodes), ("updates_per_step", args.updates_per_step)) if v}
     if args.resume:
         config = TrainConfig.from_dict(json.loads((Path(args.resume) / "config.json").read_text()))
+        config = dataclasses.replace(config, out=args.resume, recipe=dataclasses.replace(config.recipe, **changes))
     else:
         if not args.out:
             raise ValueError("give --out RUN_FOLDER (or --resume RUN_FOLDER)")
-        recipe = RECIPES[args.recipe]
-        if args.episodes:
-            recipe = dataclasses.replace(recipe, episodes=args.episodes)
         config = TrainConfig(out=args.out, arena=args.arena, n_pursuers=args.pursuers,
-                             action_space=args.action_space, seed=args.seed, recipe=recipe)
+                             action_space=args.action_space, seed=args.seed,
+                             recipe=dataclasses.replace(RECIPES[args.recipe], **changes))
     from dacoop.viewer.cli import live_view_from_args
 
     view = live_view_from_args(args)
@@ -98,7 +98,10 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--recipe", choices=("fast", "paper"), default="fast")
     tr.add_argument("--action-space", choices=("dacoop", "heading"), default="dacoop",
                     help="dacoop: (eta, lambda) pairs; heading: the paper's D3QN baseline")
-    tr.add_argument("--episodes", type=int, help="override the recipe's number of episodes")
+    tr.add_argument("--episodes", type=int,
+                    help="override the recipe's number of episodes (with --resume: train a run further)")
+    tr.add_argument("--updates-per-step", type=float,
+                    help="override the recipe's updates per step of all environments (also with --resume)")
     tr.add_argument("--out", help="run folder (created)")
     tr.add_argument("--resume", metavar="RUN", help="continue the run in this folder")
     tr.add_argument("--seed", type=int, default=0)

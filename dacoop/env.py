@@ -41,7 +41,7 @@ Every step's details (forces, wall following, evader mode, ...) are in ``snapsho
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -49,7 +49,7 @@ import numpy as np
 from dacoop.arena import Arena, load_arena
 from dacoop.evader import EvaderState, evader_step
 from dacoop.forces import apf_step
-from dacoop.geometry import normalize
+from dacoop.geometry import as_complex, normalize
 from dacoop.observation import observation_size, observe
 from dacoop.params import (
     ApfParams,
@@ -60,7 +60,7 @@ from dacoop.params import (
     heading_table,
 )
 from dacoop.physics import Physics
-from dacoop.rewards import collisions, reward_terms, total
+from dacoop.rewards import step_reward
 
 ACTION_SPACES = ("dacoop", "heading")
 MODES = ("train", "eval")
@@ -142,7 +142,8 @@ class PursuitEnv:
         self.physics = backend if backend is not None else Physics(self.arena, self.n, world.robot_radius_m, substeps)
         self.observation_size = observation_size(self.n)
         self._rng = np.random.default_rng()
-        self._others = ~np.eye(self.n, dtype=bool)
+        self._full_speed = np.full(self.n, world.pursuer_speed_mps)
+        self._self_pairs = np.diag(np.full(self.n, np.inf))
         self._started = False
 
     # -- episode ---------------------------------------------------------------------------
@@ -181,13 +182,13 @@ class PursuitEnv:
 
     def step(self, actions: np.ndarray, overrides: Mapping | None = None):
         """Advance one step with one action index per pursuer; see the module docstring."""
-        self._check_running()
         actions = np.asarray(actions)
-        if actions.shape != (self.n,) or not np.issubdtype(actions.dtype, np.integer):
+        if actions.shape != (self.n,) or actions.dtype.kind not in "iu":
             raise ValueError(f"actions must be {self.n} integers, got {actions!r}")
         if self.action_space == "heading":
             if actions.min() < 0 or actions.max() >= len(_HEADINGS):
                 raise ValueError(f"actions must be in 0..{len(_HEADINGS) - 1}, got {actions.tolist()}")
+            self._check_running()
             headings = _HEADINGS[actions]
             self._decision = self._no_forces(F=headings)
             return self._advance(headings, overrides)
@@ -222,7 +223,7 @@ class PursuitEnv:
             headings = np.where(active[:, None], headings, old_headings)
             speeds = active * world.pursuer_speed_mps
         else:
-            speeds = np.full(n, world.pursuer_speed_mps)
+            speeds = self._full_speed
         evader_velocity = self._evader_velocity()
         self._controlled = ()
         if overrides:
@@ -238,22 +239,20 @@ class PursuitEnv:
         capture_distance = self.capture_distance_m
         self._sense()
         newly = active & (self._evader_distance <= capture_distance)
-        if newly.any():
+        # (count_nonzero: a third of the cost of .any() and .all() on arrays this small)
+        if np.count_nonzero(newly):
             self.captured = self.captured | newly
             self._any_captured = True
             self._add_virtual_obstacles()
-        hit_obstacle, hit_teammate = collisions(
-            self._obstacle_distance, contacts.obstacle, self._teammate_distance, contacts.teammate, self.reward_params
+        reward = step_reward(
+            active, newly, old_headings, headings, self._obstacle_distance, contacts.obstacle,
+            self._teammate_distance, contacts.teammate, old_distance, self._evader_distance,
+            self.reward_params, self._approach_gain,
         )
-        terms = reward_terms(
-            newly, old_headings, headings, self._obstacle_distance, hit_obstacle, hit_teammate,
-            old_distance, self._evader_distance, self.reward_params, self._approach_gain,
-        )
-        self.rewards = active * total(terms)
-        self.collided = active & ~newly & (hit_obstacle | hit_teammate)
-        any_collided = self.collided.any()
+        self.rewards, self.collided = reward.total, reward.collided
+        any_collided = np.count_nonzero(self.collided) > 0
 
-        if self.captured.all():
+        if np.count_nonzero(self.captured) == n:
             self.outcome = "success"
         elif any_collided and self.mode == "eval":
             self.outcome = "collision"
@@ -263,7 +262,6 @@ class PursuitEnv:
             for i in np.flatnonzero(self.collided):
                 self.physics.place(i, self.spawn_points[i])
             self._sense()
-            self._add_virtual_obstacles()
         info = {
             "outcome": self.outcome,
             "step": self.step_count,
@@ -271,7 +269,7 @@ class PursuitEnv:
             "newly_captured": newly,
             "captured": self.captured,
             "collided": self.collided,
-            "reward_terms": terms,
+            "reward_terms": reward.terms,
         }
         terminated = self.outcome == "success" or self.outcome == "collision"
         truncated = self.outcome == "timeout"
@@ -297,7 +295,7 @@ class PursuitEnv:
                 unit = normalize(direction)
                 evader_velocity = unit * self.evader_params.speed_mps
                 if moving:
-                    self.evader_state = replace(self.evader_state, heading=(float(unit[0]), float(unit[1])))
+                    self.evader_state = self.evader_state._replace(heading=(float(unit[0]), float(unit[1])))
                 self._evader_mode = "external"
             elif isinstance(agent, (int, np.integer)) and 0 <= agent < self.n:
                 if self.captured[agent]:
@@ -322,18 +320,19 @@ class PursuitEnv:
         positions = self.physics.positions
         n = self.n
         points, distances = self.physics.nearest_obstacles(positions)
-        pursuers = positions[:n]
         self._evader_point = points[n]
         self._obstacle_distance = distances[:n]
         self._points = points[:n]
-        to_evader = positions[n] - pursuers
-        self._evader_distance = np.sqrt(to_evader[:, 0] ** 2 + to_evader[:, 1] ** 2)
-        diff = pursuers[None, :, :] - pursuers[:, None, :]
-        self._pair_distance = np.where(self._others, np.sqrt((diff**2).sum(axis=2)), np.inf)
+        z = as_complex(positions)
+        self._evader_distance = np.abs(z[n] - z[:n])
+        # inf on the diagonal: a pursuer is not its own teammate.
+        self._pair_distance = np.abs(np.subtract.outer(z[:n], z[:n])) + self._self_pairs
         self._teammate_distance = self._pair_distance.min(axis=1)
+        self._add_virtual_obstacles()
 
     def _add_virtual_obstacles(self) -> None:
-        """Captured pursuers are obstacle points for the others (not for themselves)."""
+        """Captured pursuers are obstacle points for the others (not for themselves): every step
+        from the one they capture in on."""
         if not self._any_captured:
             return
         n = self.n

@@ -46,7 +46,7 @@ Example, two pursuers behind the evader, far from walls::
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -58,9 +58,11 @@ Vec = tuple[float, float]
 MODES = ("zigzag", "flee", "wall-follow", "slip")
 
 
-@dataclass(frozen=True)
-class EvaderState:
-    """What the evader carries from one step to the next; vectors are (x, y) float tuples."""
+class EvaderState(NamedTuple):
+    """What the evader carries from one step to the next; vectors are (x, y) float tuples.
+
+    (Named tuples rather than dataclasses, here and in EvaderDecision: two are made every
+    step, and a frozen dataclass costs five times as much to build.)"""
 
     heading: Vec
     """Unit vector of the last commanded direction."""
@@ -82,8 +84,7 @@ class EvaderState:
                    slip_direction=(0.0, 0.0))
 
 
-@dataclass(frozen=True)
-class EvaderDecision:
+class EvaderDecision(NamedTuple):
     """Why the evader moved as it did, for metrics and the viewer."""
 
     mode: str

@@ -6,9 +6,11 @@ and ``apf_step``, which turns one DACOOP action (eta, lambda per pursuer) into n
 eta, influence and radius).
 
 All public functions take and return ``(N, 2)`` float arrays, one pursuer per row, in metres.
-Internally a 2-vector is one complex number (x + iy): a length is ``abs``, a +90 degree turn is
-a product with ``1j`` and a dot product is ``(a * b.conjugate()).real``, which keeps
-``apf_step`` to a few numpy calls (it runs every environment step).
+Inside, each law is written for one pursuer on Python complex numbers (x + iy: a length is
+``abs``, a +90 degree turn a product with ``1j``, a dot product ``(a * b.conjugate()).real``).
+``apf_step`` runs every environment step for a handful of pursuers, where one numpy call costs
+more than all of a pursuer's arithmetic: plain complex numbers make it twice as fast as the
+same laws on arrays for 3 pursuers, and as fast for 6.
 
 Example: one pursuer heading +y, evader straight ahead, wall 0.5 m to its left, eta = 0.15::
 
@@ -22,10 +24,12 @@ Example: one pursuer heading +y, evader straight ahead, wall 0.5 m to its left, 
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
 
+from dacoop.geometry import as_complex, as_planar
 from dacoop.params import ApfParams
 
 MIN_SURFACE_GAP_M = 1e-3
@@ -57,81 +61,104 @@ def repulsion_gain(distance_m, eta, influence_m: float, radius_m: float):
     The centre distance is floored at radius + MIN_SURFACE_GAP_M, which keeps the force finite
     (and zero at d = 0, where the direction is undefined).
     """
-    clamped_m = np.maximum(distance_m, radius_m + MIN_SURFACE_GAP_M)
+    floor_m = radius_m + MIN_SURFACE_GAP_M
+    if isinstance(distance_m, float):
+        if not distance_m < influence_m:
+            return 0.0
+        clamped_m = max(distance_m, floor_m)
+    else:
+        clamped_m = np.maximum(distance_m, floor_m)
     surface_m = clamped_m - radius_m
     return eta * (1.0 / surface_m - 1.0 / influence_m) / (surface_m * surface_m * clamped_m) * (
         distance_m < influence_m
     )
 
 
-def _complex(v: np.ndarray, name: str) -> np.ndarray:
-    """(N, 2) floats as (N,) complex x + iy (a view when v is already contiguous float64)."""
-    v = np.ascontiguousarray(v, dtype=np.float64)
-    if v.ndim != 2 or v.shape[1] != 2:
-        raise ValueError(f"{name} must have shape (N, 2), got {v.shape}")
-    return v.view(np.complex128)[:, 0]
+# -- the laws for one pursuer, on complex numbers ------------------------------------------
 
 
-def _planar(z: np.ndarray) -> np.ndarray:
-    """(N,) complex as (N, 2) floats (a view)."""
-    return z[..., None].view(np.float64)
-
-
-def _attractive(z: np.ndarray, z_evader: complex) -> np.ndarray:
+def _attraction(z: complex, z_evader: complex) -> complex:
     to_evader = z_evader - z
-    return to_evader / np.abs(to_evader)
+    return to_evader / abs(to_evader)
 
 
-def _repulsive(z: np.ndarray, z_obstacle: np.ndarray, eta, params: ApfParams) -> np.ndarray:
+def _repulsion(z: complex, z_obstacle: complex, eta: float, params: ApfParams) -> complex:
     away = z - z_obstacle
-    return away * repulsion_gain(np.abs(away), eta, params.influence_m, params.robot_radius_m)
+    return away * repulsion_gain(abs(away), eta, params.influence_m, params.robot_radius_m)
 
 
-def _inter_individual(z: np.ndarray, lam: np.ndarray, params: ApfParams) -> np.ndarray:
-    from_mate = np.subtract.outer(z, z)  # [i, j] = x_i - x_j
-    d = np.abs(from_mate)
-    # i itself is in range; its term vanishes (from_mate[i, i] = 0) and the count drops it.
-    seen = d < params.sensing_range_m
+def _teammates(i: int, zs: list[complex], lam: float, params: ApfParams) -> complex:
+    """F_in of pursuer i among the pursuers zs: the mean over those within sensing range."""
+    zi, total, seen = zs[i], 0j, 0
+    offset_m, gain, range_m = params.teammate_offset_m, params.teammate_gain, params.sensing_range_m
     # d floored so that d - offset >= MIN_SURFACE_GAP_M: overlapping teammates stay finite.
-    floored = np.maximum(d, params.teammate_offset_m + MIN_SURFACE_GAP_M)
-    weight = (lam[:, None] / (floored - params.teammate_offset_m) - params.teammate_gain) / floored * seen
-    others = np.maximum(seen.sum(axis=1, dtype=np.float64) - 1.0, 1.0)
-    return (weight * from_mate).sum(axis=1) / others
+    floor_m = offset_m + MIN_SURFACE_GAP_M
+    for j, zj in enumerate(zs):
+        from_mate = zi - zj
+        d = abs(from_mate)
+        if j != i and d < range_m:
+            floored = max(d, floor_m)
+            total += (lam / (floored - offset_m) - gain) / floored * from_mate
+            seen += 1
+    return total / seen if seen else 0j
+
+
+def _follow(f_a: complex, f_r: complex, f_in: complex, h: complex, params: ApfParams) -> tuple[complex, bool, bool]:
+    """(F, wall_following, by_teammates): the wall-following rule."""
+    f_sum = f_a + f_r
+    by_teammates = abs(f_in) >= params.wall_follow_threshold
+    if (f_sum * f_a.conjugate()).real >= 0.0:
+        return f_sum + f_in, False, by_teammates
+    normal = 1j * f_r
+    side = f_in if by_teammates else h
+    # n1 = R90 F_r where it points to the reference's side, else n2 = -n1.
+    return normal * math.copysign(1.0, (normal * side.conjugate()).real), True, by_teammates
+
+
+# -- arrays in, arrays out -----------------------------------------------------------------
+
+
+def _points(v: np.ndarray, name: str) -> list[complex]:
+    return as_complex(v, name).tolist()
+
+
+def _per_pursuer(value, n: int) -> list[float]:
+    """eta or lambda, a scalar or (N,), as N floats."""
+    value = np.asarray(value, dtype=float)
+    if value.ndim == 0:
+        return [float(value)] * n
+    if value.shape != (n,):
+        raise ValueError(f"eta and lambda must be scalars or have shape ({n},), got {value.shape}")
+    return value.tolist()
+
+
+def _planar_rows(values: list) -> np.ndarray:
+    """N complex numbers as an (N, 2) float array."""
+    return as_planar(np.array(values, dtype=np.complex128))
 
 
 def attractive(positions: np.ndarray, evader: np.ndarray) -> np.ndarray:
     """(N, 2) unit vectors from each pursuer to the evader (undefined at the evader's very centre,
     which capture, at 0.2 m, keeps pursuers from reaching)."""
-    return _planar(_attractive(_complex(positions, "positions"), complex(evader[0], evader[1])))
+    z_evader = complex(evader[0], evader[1])
+    return _planar_rows([_attraction(z, z_evader) for z in _points(positions, "positions")])
 
 
 def repulsive(positions: np.ndarray, obstacle_points: np.ndarray, eta, params: ApfParams) -> np.ndarray:
     """(N, 2) obstacle forces from each pursuer's nearest obstacle point; eta is (N,) or a scalar."""
-    z_obstacle = _complex(obstacle_points, "obstacle_points")
-    return _planar(_repulsive(_complex(positions, "positions"), z_obstacle, eta, params))
+    zs, zo = _points(positions, "positions"), _points(obstacle_points, "obstacle_points")
+    etas = _per_pursuer(eta, len(zs))
+    return _planar_rows([_repulsion(z, o, e, params) for z, o, e in zip(zs, zo, etas)])
 
 
-def inter_individual(positions: np.ndarray, lam: np.ndarray, params: ApfParams) -> np.ndarray:
+def inter_individual(positions: np.ndarray, lam, params: ApfParams) -> np.ndarray:
     """(N, 2) teammate forces: the mean of (0.5 - lam_i / (d_ij - 0.2)) (x_j - x_i) / d_ij.
 
     Over the other pursuers (captured ones too) closer than the sensing range; 0 when none is.
     """
-    return _planar(_inter_individual(_complex(positions, "positions"), np.asarray(lam, dtype=float), params))
-
-
-def _wall_follow(f_a, f_r, f_in, h, params: ApfParams):
-    """(F, wall_following, by_teammates) on complex vectors."""
-    f_sum = f_a + f_r
-    f = f_sum + f_in
-    wall_following = (f_sum * f_a.conjugate()).real < 0.0
-    by_teammates = np.abs(f_in) >= params.wall_follow_threshold
-    if np.count_nonzero(wall_following):  # rare: most steps skip the normals
-        normal = 1j * f_r
-        side = np.where(by_teammates, f_in, h)
-        # n1 = R90 F_r where it points to the reference's side, else n2 = -n1.
-        normal *= np.copysign(1.0, (normal * side.conjugate()).real)
-        f = np.where(wall_following, normal, f)
-    return f, wall_following, by_teammates
+    zs = _points(positions, "positions")
+    lams = _per_pursuer(lam, len(zs))
+    return _planar_rows([_teammates(i, zs, lams[i], params) for i in range(len(zs))])
 
 
 def wall_follow(F_a, F_r, F_in, headings, params: ApfParams):
@@ -141,11 +168,9 @@ def wall_follow(F_a, F_r, F_in, headings, params: ApfParams):
     positive dot product with its heading when |F_in| < B, or with F_in otherwise; elsewhere it
     follows F_a + F_r + F_in.
     """
-    f, wall_following, by_teammates = _wall_follow(
-        _complex(F_a, "F_a"), _complex(F_r, "F_r"), _complex(F_in, "F_in"), _complex(headings, "headings"),
-        params,
-    )
-    return _planar(f), wall_following, by_teammates
+    rows = zip(_points(F_a, "F_a"), _points(F_r, "F_r"), _points(F_in, "F_in"), _points(headings, "headings"))
+    f, wall_following, by_teammates = zip(*(_follow(a, r, i, h, params) for a, r, i, h in rows))
+    return _planar_rows(list(f)), np.array(wall_following), np.array(by_teammates)
 
 
 def apf_step(
@@ -162,17 +187,20 @@ def apf_step(
     evader (2,) is the evader's centre, obstacle_points (N, 2) each pursuer's nearest obstacle
     point (captured pursuers included), eta and lam (N,) the chosen action's parameters.
     """
-    z = _complex(positions, "positions")
-    h = _complex(headings, "headings")
-    f_a = _attractive(z, complex(evader[0], evader[1]))
-    f_r = _repulsive(z, _complex(obstacle_points, "obstacle_points"), eta, params)
-    f_in = _inter_individual(z, np.asarray(lam, dtype=float), params)
-    f, wall_following, by_teammates = _wall_follow(f_a, f_r, f_in, h, params)
-    length = np.abs(f)
-    if np.count_nonzero(length) == len(length):
-        heading = f / length
-    else:
-        heading = np.divide(f, length, out=h.copy(), where=length > 0.0)
-    return ApfResult(
-        _planar(f_a), _planar(f_r), _planar(f_in), _planar(f), _planar(heading), wall_following, by_teammates,
-    )
+    zs, hs = _points(positions, "positions"), _points(headings, "headings")
+    zo = _points(obstacle_points, "obstacle_points")
+    z_evader = complex(evader[0], evader[1])
+    etas, lams = _per_pursuer(eta, len(zs)), _per_pursuer(lam, len(zs))
+    vectors, flags = [], []
+    for i, (z, h) in enumerate(zip(zs, hs)):
+        f_a = _attraction(z, z_evader)
+        f_r = _repulsion(z, zo[i], etas[i], params)
+        f_in = _teammates(i, zs, lams[i], params)
+        f, wall_following, by_teammates = _follow(f_a, f_r, f_in, h, params)
+        length = abs(f)
+        # Where F is exactly zero the pursuer keeps its heading.
+        vectors.append((f_a, f_r, f_in, f, f / length if length > 0.0 else h))
+        flags.append((wall_following, by_teammates))
+    v = as_planar(np.array(vectors, dtype=np.complex128).reshape(len(zs), 5).T.copy())
+    flag = np.array(flags, dtype=bool).reshape(len(zs), 2).T
+    return ApfResult(v[0], v[1], v[2], v[3], v[4], flag[0], flag[1])

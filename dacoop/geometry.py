@@ -1,13 +1,32 @@
-"""Plane geometry on (N, 2) float arrays, one vector per row, in metres and radians."""
+"""Plane geometry on (N, 2) float arrays, one vector per row, in metres and radians.
+
+The per-step laws also use a 2-vector as one complex number x + iy (``as_complex``): a length
+is ``abs``, a direction ``np.angle``, a +90 degree turn a product with ``1j`` and a dot product
+``(a * b.conjugate()).real``. On arrays of a few rows one numpy call costs more than the
+arithmetic, and the complex form needs about half the calls.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 
 
+def as_complex(v: np.ndarray, name: str = "vectors") -> np.ndarray:
+    """(N, 2) floats as (N,) complex x + iy (a view when v is already contiguous float64)."""
+    v = np.ascontiguousarray(v, dtype=np.float64)
+    if v.ndim != 2 or v.shape[1] != 2:
+        raise ValueError(f"{name} must have shape (N, 2), got {v.shape}")
+    return v.view(np.complex128)[:, 0]
+
+
+def as_planar(z: np.ndarray) -> np.ndarray:
+    """(...,) complex as (..., 2) floats (a view)."""
+    return z[..., None].view(np.float64)
+
+
 def norm(v: np.ndarray) -> np.ndarray:
     """Lengths of the rows of v, shape v.shape[:-1]."""
-    return np.sqrt(np.einsum("...i,...i->...", v, v))
+    return np.hypot(v[..., 0], v[..., 1])
 
 
 def normalize(v: np.ndarray) -> np.ndarray:
@@ -23,7 +42,7 @@ def rotate90(v: np.ndarray) -> np.ndarray:
 
 def dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Row-wise dot products."""
-    return np.einsum("...i,...i->...", a, b)
+    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1]
 
 
 def wrap_angle(a: np.ndarray) -> np.ndarray:

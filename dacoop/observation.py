@@ -14,11 +14,11 @@ Bearings are measured from the pursuer's current heading, counter-clockwise posi
 
 from __future__ import annotations
 
-import functools
+import math
 
 import numpy as np
 
-from dacoop.geometry import bearing, norm
+from dacoop.geometry import as_complex
 
 LAYOUT_VERSION = "dacoop-obs-v1"
 N_LOCAL = 5
@@ -28,12 +28,6 @@ OUT_OF_RANGE_SLOT = (2.0, 0.0)
 
 def observation_size(n_pursuers: int) -> int:
     return N_LOCAL + SLOT_SIZE * (n_pursuers - 1)
-
-
-@functools.lru_cache(maxsize=None)
-def others_index(n: int) -> np.ndarray:
-    """(n, n-1) indices: row i lists the other pursuers in index order."""
-    return np.array([[j for j in range(n) if j != i] for i in range(n)], dtype=np.intp).reshape(n, n - 1)
 
 
 def observe(
@@ -49,22 +43,31 @@ def observe(
 
     obstacle_points (N, 2) is each pursuer's nearest obstacle point, virtual obstacles included.
     """
-    n = len(positions)
-    # Every thing a pursuer looks at, as one (N, 1 + N, 2) array of vectors from it:
-    # the obstacle point, the evader, then each other pursuer. One pass gives all
-    # distances and bearings (the environment runs this every step, so calls are few).
-    targets = np.empty((n, n + 1, 2))
-    targets[:, 0] = obstacle_points
-    targets[:, 1] = evader
-    targets[:, 2:] = positions[others_index(n)]
-    v = targets - positions[:, None, :]
-    pairs = np.empty((n, n + 1, 2))
-    pairs[..., 0] = norm(v) / scale_m
-    pairs[..., 1] = bearing(headings[:, None, :], v) / np.pi
-    teammates = pairs[:, 2:]
-    teammates[teammates[..., 0] > sensing_range_m / scale_m] = OUT_OF_RANGE_SLOT
-    obs = np.empty((n, observation_size(n)), dtype=np.float32)
-    obs[:, :4] = pairs[:, :2].reshape(n, 4)
-    obs[:, 4] = 1.0 if any_captured else 0.0
-    obs[:, N_LOCAL:] = teammates.reshape(n, -1)
-    return obs
+    zs, hs = as_complex(positions, "positions").tolist(), as_complex(headings, "headings").tolist()
+    zo = as_complex(obstacle_points, "obstacle_points").tolist()
+    z_evader = complex(evader[0], evader[1])
+    captured = 1.0 if any_captured else 0.0
+    # One pursuer at a time on Python complex numbers: for a handful of pursuers this is half
+    # the cost of the same on arrays (see dacoop.forces). The bearing of v seen from heading h
+    # is the angle of v h*.
+    rows = []
+    for i, (z, h) in enumerate(zip(zs, hs)):
+        back = h.conjugate()
+        row = []
+        for target in (zo[i], z_evader):
+            v = target - z
+            w = v * back
+            row += (abs(v) / scale_m, math.atan2(w.imag, w.real) / math.pi)
+        row.append(captured)
+        for j, mate in enumerate(zs):
+            if j == i:
+                continue
+            v = mate - z
+            distance = abs(v)
+            if distance > sensing_range_m:
+                row += OUT_OF_RANGE_SLOT
+            else:
+                w = v * back
+                row += (distance / scale_m, math.atan2(w.imag, w.real) / math.pi)
+        rows.append(row)
+    return np.array(rows, dtype=np.float32).reshape(len(zs), observation_size(len(zs)))

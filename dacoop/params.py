@@ -24,7 +24,8 @@ _LAMBDA_OF_ACTION = np.tile(LAMBDAS, len(ETAS))
 def action_parameters(actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(eta, lambda) arrays for DACOOP action indices 0..23."""
     actions = np.asarray(actions, dtype=np.int64)
-    if actions.size and (actions.min() < 0 or actions.max() >= N_ACTIONS):
+    listed = actions.ravel().tolist()  # (min and max of a short list: cheaper than numpy's)
+    if listed and (min(listed) < 0 or max(listed) >= N_ACTIONS):
         raise ValueError(f"actions must be in 0..{N_ACTIONS - 1}, got {actions.tolist()}")
     return _ETA_OF_ACTION[actions], _LAMBDA_OF_ACTION[actions]
 

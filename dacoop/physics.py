@@ -21,7 +21,7 @@ only (capture is an exact distance test in the environment, not a contact).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import pymunk
@@ -36,10 +36,14 @@ EVADER = 0b100
 _OBSTACLE_TYPE, _PURSUER_TYPE, _EVADER_TYPE = 1, 2, 3
 _WALL_THICKNESS_M = 1.0
 _ALL_CATEGORIES = 0xFFFFFFFF
+# cpPointQueryInfo {shape pointer; point (x, y); distance; gradient (x, y)} as float64 slots.
+_INFO_FLOATS = ffi.sizeof("cpPointQueryInfo") // 8
+_INFO_POINT = ffi.offsetof("cpPointQueryInfo", "point") // 8
+_INFO_DISTANCE = ffi.offsetof("cpPointQueryInfo", "distance") // 8
+assert ffi.sizeof("cpPointQueryInfo") % 8 == 0 and ffi.offsetof("cpPointQueryInfo", "point") % 8 == 0
 
 
-@dataclass(frozen=True)
-class Contacts:
+class Contacts(NamedTuple):
     """What touched what during one step, per pursuer."""
 
     obstacle: np.ndarray
@@ -101,7 +105,7 @@ class Physics:
         self._teammate_contact = [False] * n_pursuers
         self._contact_normals: list[list[tuple[float, float]]] = [[] for _ in self.bodies]
         self._cbodies = [body._body for body in self.bodies]
-        self._query_info = ffi.new("cpPointQueryInfo *")
+        self._query_infos = ffi.new("cpPointQueryInfo[]", n_pursuers + 1)
         self._query_filter = ffi.new("cpShapeFilter *", (0, _ALL_CATEGORIES, OBSTACLE))[0]
 
     def _add_static_geometry(self, arena: Arena) -> None:
@@ -140,18 +144,19 @@ class Physics:
 
     def step(self, velocities: np.ndarray, dt_s: float) -> Contacts:
         """Drive every robot at its velocity (N+1, 2) for dt_s; return the contacts seen."""
-        for i in range(self.n_pursuers):
-            self._obstacle_contact[i] = self._teammate_contact[i] = False
+        self._obstacle_contact = [False] * self.n_pursuers
+        self._teammate_contact = [False] * self.n_pursuers
         # Bodies are read and written through chipmunk directly (as in nearest_obstacles): the
         # property wrappers cost more than the physics step itself at this size.
         set_velocity, get_position = lib.cpBodySetVelocity, lib.cpBodyGetPosition
         for body, (vx, vy), normals in zip(self._cbodies, velocities.tolist(), self._contact_normals):
-            for nx, ny in normals:
-                into = vx * nx + vy * ny
-                if into > 0.0:
-                    vx -= into * nx
-                    vy -= into * ny
-            normals.clear()
+            if normals:
+                for nx, ny in normals:
+                    into = vx * nx + vy * ny
+                    if into > 0.0:
+                        vx -= into * nx
+                        vy -= into * ny
+                normals.clear()
             set_velocity(body, (vx, vy))
         h = dt_s / self.substeps
         for _ in range(self.substeps):
@@ -163,13 +168,16 @@ class Physics:
     def nearest_obstacles(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Nearest points of the exact wall and obstacle geometry to points (M, 2), and centre distances (M,)."""
         # Chipmunk's query called directly: pymunk's wrapper costs 3.5 us a call against 0.9 us,
-        # and the environment makes N + 1 of them every step. The result equals
+        # and the environment makes N + 1 of them every step. The results land in one C array
+        # of cpPointQueryInfo read back as floats (reading struct fields one by one from Python
+        # costs as much as the queries). The points equal
         # space.point_query_nearest(p, inf, ShapeFilter(mask=OBSTACLE)).point (tested).
-        query, space, info, only_obstacles = lib.cpSpacePointQueryNearest, self.space._space, self._query_info, self._query_filter
-        nearest = []
-        for p in points.tolist():
-            query(space, p, math.inf, only_obstacles, info)
-            nearest.append((info.point.x, info.point.y))
-        nearest = np.array(nearest)
-        diff = points - nearest
-        return nearest, np.sqrt(diff[:, 0] ** 2 + diff[:, 1] ** 2)
+        m = len(points)
+        if len(self._query_infos) < m:
+            self._query_infos = ffi.new("cpPointQueryInfo[]", m)
+        query, space, infos, only_obstacles = lib.cpSpacePointQueryNearest, self.space._space, self._query_infos, self._query_filter
+        for k, p in enumerate(points.tolist()):
+            query(space, p, math.inf, only_obstacles, infos + k)
+        table = np.frombuffer(ffi.buffer(infos), dtype=np.float64).reshape(-1, _INFO_FLOATS)[:m]
+        # The distance is signed (negative inside a shape); its size is |p - point|.
+        return table[:, _INFO_POINT:_INFO_POINT + 2].copy(), np.abs(table[:, _INFO_DISTANCE])

@@ -2,83 +2,106 @@
 
 Reward code only reads the state before and after a step; it never moves a robot (the
 environment applies the training rule that sends a colliding pursuer back to its spawn).
+
+The law is written for one pursuer on plain floats (``_score``) and applied to each row:
+for a handful of pursuers that costs a third of the same rules as a dozen numpy calls.
 """
 
 from __future__ import annotations
 
-import functools
+import math
+from typing import NamedTuple
 
 import numpy as np
 
-from dacoop.geometry import dot
 from dacoop.params import RewardParams
 
 TERMS = ("capture", "turn", "obstacle", "teammate", "potential", "approach")
 
 
-@functools.lru_cache(maxsize=8)
-def _potential_table(levels: tuple[tuple[float, float], ...]) -> tuple[np.ndarray, np.ndarray]:
-    return np.array([limit for limit, _ in levels]), np.array([value for _, value in levels] + [0.0])
+def phi(distance_m: float, params: RewardParams) -> float:
+    """Phi of one distance to the evader: 15 below 0.4 m, 10 below 0.6 m, 5 below 0.8 m, else 0."""
+    for limit_m, value in params.potential_levels:
+        if distance_m < limit_m:
+            return value
+    return 0.0
 
 
 def potential(distance_m: np.ndarray, params: RewardParams) -> np.ndarray:
-    """Phi of the distance to the evader: 15 below 0.4 m, 10 below 0.6 m, 5 below 0.8 m, else 0."""
-    limits, values = _potential_table(params.potential_levels)
-    return values[limits.searchsorted(distance_m, side="right")]
+    """Phi of each distance to the evader."""
+    flat = np.asarray(distance_m, dtype=float).ravel().tolist()
+    return np.array([phi(d, params) for d in flat]).reshape(np.shape(distance_m))
 
 
-def collisions(
-    obstacle_distance_m: np.ndarray,
-    obstacle_contact: np.ndarray,
-    teammate_distance_m: np.ndarray,
-    teammate_contact: np.ndarray,
-    params: RewardParams,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Which pursuers hit an obstacle and which hit a teammate, (N,) bool each.
+class StepReward(NamedTuple):
+    """One step's rewards for N pursuers; arrays are (N,)."""
 
-    A contact seen by the physics or a centre distance below the threshold is a collision:
-    solid bodies keep the distance near the threshold, so the contact is what usually fires.
-    obstacle_distance_m: centre distance to the nearest real obstacle point (virtual ones excluded);
-    teammate_distance_m: centre distance to the nearest other pursuer (inf when alone).
-    """
-    hit_obstacle = obstacle_contact | (obstacle_distance_m < params.collision_distance_m)
-    hit_teammate = teammate_contact | (teammate_distance_m < params.teammate_collision_distance_m)
-    return hit_obstacle, hit_teammate
+    terms: dict[str, np.ndarray]
+    """Each term of TERMS by name; all zero for a pursuer that was done before the step."""
+    total: np.ndarray
+    """The reward: the sum of the terms."""
+    hit_obstacle: np.ndarray
+    """A wall or obstacle contact, or a centre distance to the nearest real obstacle point below 0.10 m."""
+    hit_teammate: np.ndarray
+    """A teammate contact, or a centre distance to the nearest other pursuer below 0.2 m."""
+    collided: np.ndarray
+    """Hit something while still hunting: active, not capturing in this step, and a hit."""
 
 
-def reward_terms(
+_IDLE = (0.0,) * len(TERMS) + (0.0, False, False, False)
+
+
+def _score(capturing, old_heading, new_heading, obstacle_m, obstacle_contact, mate_m, mate_contact, old_m, new_m,
+           params: RewardParams, approach_gain_per_m: float) -> tuple:
+    """(terms..., total, hit_obstacle, hit_teammate, collided) of one active pursuer."""
+    p = params
+    # Solid bodies keep distances near the thresholds, so the contact is what usually fires.
+    hit_obstacle = obstacle_contact or obstacle_m < p.collision_distance_m
+    hit_teammate = mate_contact or mate_m < p.teammate_collision_distance_m
+    if capturing:
+        return (p.capture, 0.0, 0.0, 0.0, 0.0, 0.0, p.capture, hit_obstacle, hit_teammate, False)
+    (ox, oy), (nx, ny) = old_heading, new_heading
+    turn = p.turn_penalty if ox * nx + oy * ny < math.cos(p.turn_threshold_rad) else 0.0
+    obstacle = p.collision if hit_obstacle else (p.near_obstacle if obstacle_m < p.near_obstacle_distance_m else 0.0)
+    teammate = p.collision if hit_teammate else 0.0
+    shaping = p.gamma * phi(new_m, p) - phi(old_m, p)
+    approach = approach_gain_per_m * (old_m - new_m)
+    total = turn + obstacle + teammate + shaping + approach
+    return (0.0, turn, obstacle, teammate, shaping, approach, total, hit_obstacle, hit_teammate,
+            hit_obstacle or hit_teammate)
+
+
+def step_reward(
+    active: np.ndarray,
     captured: np.ndarray,
     old_headings: np.ndarray,
     new_headings: np.ndarray,
     obstacle_distance_m: np.ndarray,
-    hit_obstacle: np.ndarray,
-    hit_teammate: np.ndarray,
+    obstacle_contact: np.ndarray,
+    teammate_distance_m: np.ndarray,
+    teammate_contact: np.ndarray,
     old_evader_distance_m: np.ndarray,
     new_evader_distance_m: np.ndarray,
     params: RewardParams,
     approach_gain_per_m: float = 0.0,
-) -> dict[str, np.ndarray]:
-    """Each term of the reward for N pursuers, as (N,) arrays keyed by TERMS.
+) -> StepReward:
+    """The rewards of N pursuers for one step, from the state before and after it.
 
-    captured: the pursuer captured this step (it then gets the capture reward only).
-    obstacle_distance_m: centre distance to the nearest real obstacle point, for the near band.
-    hit_obstacle, hit_teammate: from ``collisions``.
+    active: the pursuer had not captured before the step (a done pursuer gets nothing).
+    captured: it captured in this step (it then gets the capture reward only).
+    obstacle_distance_m: centre distance to the nearest real obstacle point (virtual ones excluded);
+    teammate_distance_m: to the nearest other pursuer (inf when alone); the contacts are the physics'.
     approach_gain_per_m: the D3QN baseline's reward per metre of approach (0 for DACOOP).
     """
-    free = ~captured
-    turned = dot(old_headings, new_headings) < np.cos(params.turn_threshold_rad)
-    near_obstacle = ~hit_obstacle & (obstacle_distance_m < params.near_obstacle_distance_m)
-    shaping = params.gamma * potential(new_evader_distance_m, params) - potential(old_evader_distance_m, params)
-    return {
-        "capture": captured * params.capture,
-        "turn": (free & turned) * params.turn_penalty,
-        "obstacle": (free & hit_obstacle) * params.collision + (free & near_obstacle) * params.near_obstacle,
-        "teammate": (free & hit_teammate) * params.collision,
-        "potential": free * shaping,
-        "approach": free * (approach_gain_per_m * (old_evader_distance_m - new_evader_distance_m)),
-    }
-
-
-def total(terms: dict[str, np.ndarray]) -> np.ndarray:
-    """The reward: the sum of its terms."""
-    return sum(terms.values())
+    rows = [
+        _score(*row, params, approach_gain_per_m) if on else _IDLE
+        for on, *row in zip(
+            active.tolist(), captured.tolist(), old_headings.tolist(), new_headings.tolist(), obstacle_distance_m.tolist(),
+            obstacle_contact.tolist(), teammate_distance_m.tolist(), teammate_contact.tolist(),
+            old_evader_distance_m.tolist(), new_evader_distance_m.tolist(),
+        )
+    ]
+    columns = np.array(rows, dtype=float).reshape(len(rows), len(TERMS) + 4).T
+    k = len(TERMS)
+    flags = columns[k + 1:] > 0.0
+    return StepReward(dict(zip(TERMS, columns[:k])), columns[k], flags[0], flags[1], flags[2])

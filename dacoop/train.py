@@ -227,10 +227,12 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
     run = Path(config.out)
     torch.manual_seed(config.seed)
     torch.set_num_threads(1)
+    changes: dict = {}
     if resume:
         saved = TrainConfig.from_dict(json.loads((run / "config.json").read_text()))
-        if saved != config:
-            raise ValueError(f"{run}: resume with the run's own configuration (config.json), not a new one")
+        changes = _extension(run, saved, config)
+        if changes or saved.out != config.out:
+            (run / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
     else:
         if (run / "config.json").exists():
             raise ValueError(f"{run} already holds a run; use --resume {run} or another --out")
@@ -251,6 +253,8 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
     policy = Policy(learner.online, _metadata(config, state.episodes, None))
     nstep = NStep(recipe.n_step, recipe.gamma)
     metrics = _open_metrics(run / "metrics.jsonl", state.episodes)
+    if changes:
+        metrics.write(json.dumps({"changed": changes, "episode": state.episodes}) + "\n")
 
     def start(e: int) -> np.ndarray:
         obs, _ = envs[e].reset(seed=int(state.rng.integers(2**63)))
@@ -346,6 +350,25 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
     bar.close()
     metrics.close()
     return run
+
+
+EXTENSIBLE = ("episodes", "updates_per_step")
+"""Recipe fields a resumed run may change: train longer, or with more updates per step."""
+
+
+def _extension(run: Path, saved: TrainConfig, config: TrainConfig) -> dict:
+    """What a resume changes, {field: [old, new]}; anything but the EXTENSIBLE fields is refused."""
+    # The folder may have been moved or copied since: "out" is where it is now.
+    fixed = {"recipe": None, "out": None}
+    if {**dataclasses.asdict(config), **fixed} != {**dataclasses.asdict(saved), **fixed}:
+        raise ValueError(f"{run}: resume with the run's own configuration (config.json), not a new one")
+    old, new = dataclasses.asdict(saved.recipe), dataclasses.asdict(config.recipe)
+    changes = {k: [old[k], new[k]] for k in old if old[k] != new[k]}
+    refused = sorted(set(changes) - set(EXTENSIBLE))
+    if refused:
+        raise ValueError(f"{run}: a resumed run may change only {', '.join(EXTENSIBLE)} of its recipe, "
+                         f"not {', '.join(refused)}")
+    return changes
 
 
 def _checkpoint(run: Path, config: TrainConfig, policy: Policy, state: _State, metrics) -> None:

@@ -57,6 +57,19 @@ def test_capture_at_0_2_then_0_3_and_virtual_obstacle():
     assert rewards[0] == 0.0
 
 
+def test_a_captured_pursuer_stays_an_obstacle_point_on_every_later_step():
+    # Three pursuers: 0 captures in step 1; 2 heads away from it and stays its nearest obstacle
+    # point on every step after (the real obstacles are more than 1 m away in this arena).
+    env = PursuitEnv(make_arena(), n_pursuers=3)
+    env.reset(seed=0, options={"pursuers": [[1.8, 2.28], [0.6, 0.6], [2.3, 2.5]], "evader": [1.8, 2.5]})
+    env.step(np.zeros(3, dtype=int), {0: (0, 1), 1: STILL, 2: (1, 0), "evader": STILL})
+    for k in range(5):
+        obs, *_ = env.step(np.zeros(3, dtype=int), {1: STILL, 2: (1, 0)})
+        x2 = 2.3 + 0.03 * (k + 2)
+        np.testing.assert_allclose(env.snapshot().nearest_obstacle_points[2], [1.8, 2.31], atol=1e-6)
+        assert obs[2, 0] == pytest.approx(np.hypot(x2 - 1.8, 2.5 - 2.31) / 5.0, abs=1e-5)
+
+
 def test_no_capture_at_0_29_before_the_first():
     env = PursuitEnv(make_arena(), n_pursuers=1)
     env.reset(seed=0, options={"pursuers": [[1.8, 2.18]], "evader": [1.8, 2.5]})

@@ -79,7 +79,7 @@ def test_resume_refuses_a_different_configuration(tmp_path):
     with pytest.raises(ValueError, match="already holds a run"):
         train(config, progress=False)
     with pytest.raises(ValueError, match="own configuration"):
-        train(config, resume=True, progress=False)
+        train(dataclasses.replace(config, seed=1), resume=True, progress=False)
 
 
 @pytest.mark.slow
@@ -120,3 +120,17 @@ def test_a_short_run_on_a_small_arena_beats_random_actions(tmp_path):
         return wins
 
     assert successes(learned) > successes(Random()) + 4
+
+
+def test_a_resumed_run_may_train_longer_with_more_updates_but_change_nothing_else(tmp_path):
+    config = _config(tmp_path / "run")
+    train(dataclasses.replace(config, recipe=dataclasses.replace(TINY, episodes=2)), progress=False)
+    longer = dataclasses.replace(config, recipe=dataclasses.replace(TINY, episodes=4, updates_per_step=2.0))
+    train(longer, resume=True, progress=False)
+    assert json.loads((tmp_path / "run" / "state" / "loop.json").read_text())["episodes"] == 4
+    assert TrainConfig.from_dict(json.loads((tmp_path / "run" / "config.json").read_text())) == longer
+    lines = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert {"changed": {"episodes": [2, 4], "updates_per_step": [0.5, 2.0]}, "episode": 2} in lines
+    with pytest.raises(ValueError, match="only episodes, updates_per_step of its recipe, not lr"):
+        train(dataclasses.replace(longer, recipe=dataclasses.replace(longer.recipe, lr=1e-3)), resume=True,
+              progress=False)
