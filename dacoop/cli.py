@@ -7,7 +7,6 @@ import sys
 
 # (eta, lambda) when not given: the APF example, and for the modified APF the best
 # initial pair of the 24 (scripts/sweep_apf.py, 60 episodes a pair, seed 100: 16.7 %).
-DEFAULT_PARAMETERS = {"apf": (0.15, 0.5), "modified-apf": (0.15, 0.25)}
 
 
 def _arena_check(args: argparse.Namespace) -> int:
@@ -17,13 +16,10 @@ def _arena_check(args: argparse.Namespace) -> int:
 
 
 def _eval(args: argparse.Namespace) -> int:
-    from dacoop.controllers import ControllerSpec
+    from dacoop.controllers import controller_spec
     from dacoop.evaluate import EnvSpec, evaluate
 
-    eta, lam = DEFAULT_PARAMETERS.get(args.controller, (0.0, 0.0))
-    eta = eta if args.eta is None else args.eta
-    lam = lam if args.lam is None else args.lam
-    controller = ControllerSpec(kind=args.controller, eta=eta, lam=lam, policy=args.policy)
+    controller = controller_spec(args.controller, args.eta, args.lam, args.policy)
     env = EnvSpec(arena=args.arena, n_pursuers=args.pursuers, action_space=controller.action_space())
     from dacoop.viewer.cli import live_view_from_args
 
@@ -62,6 +58,7 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from dacoop.controllers import add_controller_arguments
     from dacoop.report import add_report_parser
     from dacoop.robots.cli import add_calibrate_parser, add_robots_parser, add_tags_parser
     from dacoop.viewer.cli import add_replay_parser, add_view_arguments, add_view_parser
@@ -77,11 +74,7 @@ def build_parser() -> argparse.ArgumentParser:
     check.set_defaults(run=_arena_check)
 
     ev = sub.add_parser("eval", help="evaluate a controller or a learned policy over many episodes")
-    ev.add_argument("--controller", choices=("apf", "modified-apf", "policy"), default="policy",
-                    help="pursuer controller (default: the learned policy given by --policy)")
-    ev.add_argument("--policy", default="default", help="checkpoint path, or 'default' for the shipped DACOOP policy")
-    ev.add_argument("--eta", type=float, help="APF obstacle gain eta (apf: 0.15, modified-apf: 0.15)")
-    ev.add_argument("--lambda", dest="lam", type=float, help="APF teammate parameter lambda in m (apf: 0.5, modified-apf: 0.25)")
+    add_controller_arguments(ev, "policy", "default: the learned policy given by --policy")
     ev.add_argument("--arena", default="training", help="shipped arena name or JSON file")
     ev.add_argument("--pursuers", type=int, default=None, help="number of pursuers (default: the arena's)")
     ev.add_argument("--episodes", type=int, default=1000)

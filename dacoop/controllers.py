@@ -16,12 +16,16 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from dacoop.env import PursuitEnv
+if TYPE_CHECKING:  # (annotations only: the CLI imports this module to build its parser)
+    from dacoop.env import PursuitEnv
 
 CONTROLLERS = ("apf", "modified-apf", "policy")
+DEFAULT_PARAMETERS = {"apf": (0.15, 0.5), "modified-apf": (0.15, 0.25)}
+"""(eta, lambda) when none is given: the APF's pair, and the modified APF's best start (README)."""
 
 
 class FixedApf:
@@ -75,3 +79,19 @@ class ControllerSpec:
         from dacoop.policy import load_policy
 
         return load_policy(self.policy).metadata.action_space
+
+
+def controller_spec(kind: str, eta: float | None = None, lam: float | None = None,
+                    policy: str = "default") -> ControllerSpec:
+    """A ControllerSpec with the kind's default (eta, lambda) where none is given."""
+    default_eta, default_lam = DEFAULT_PARAMETERS.get(kind, DEFAULT_PARAMETERS["apf"])
+    return ControllerSpec(kind, default_eta if eta is None else eta, default_lam if lam is None else lam, policy)
+
+
+def add_controller_arguments(parser, default: str | None, default_help: str) -> None:
+    """--controller, --policy, --eta and --lambda, the same for every command that runs pursuers."""
+    parser.add_argument("--controller", choices=CONTROLLERS, default=default, help=f"pursuer controller ({default_help})")
+    parser.add_argument("--policy", default="default", help="checkpoint path, or 'default' for the shipped DACOOP policy")
+    eta, lam = (", ".join(f"{kind} {pair[i]:g}" for kind, pair in DEFAULT_PARAMETERS.items()) for i in (0, 1))
+    parser.add_argument("--eta", type=float, help=f"APF obstacle gain eta (default: {eta})")
+    parser.add_argument("--lambda", dest="lam", type=float, help=f"APF teammate parameter lambda in m (default: {lam})")

@@ -12,7 +12,8 @@ then episodes. Two recipes:
   first 1500 of 6000 episodes. docs/results.md measures which of these choices matter.
 
 A run folder holds ``config.json`` (everything needed to rerun it), ``metrics.jsonl`` (one
-line per episode, plus one per evaluation), ``checkpoints/epNNNNNN.pt`` (policy files every
+line per episode, plus one per evaluation; the same as TensorBoard scalars in ``tensorboard/``
+when TensorBoard is installed), ``checkpoints/epNNNNNN.pt`` (policy files every
 500 episodes, each evaluated greedily as training goes), ``best.pt``, and ``state/`` (what
 ``--resume`` needs). The resume state is written atomically every ``state_every`` episodes at
 a point where no episode is in flight (environments that finish wait for the others), so a
@@ -252,9 +253,9 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
         replay = PrioritizedReplay.load(run / "state" / "replay.npz")
     policy = Policy(learner.online, _metadata(config, state.episodes, None))
     nstep = NStep(recipe.n_step, recipe.gamma)
-    metrics = _open_metrics(run / "metrics.jsonl", state.episodes)
+    metrics = _Metrics(run, state.episodes)
     if changes:
-        metrics.write(json.dumps({"changed": changes, "episode": state.episodes}) + "\n")
+        metrics.write({"changed": changes, "episode": state.episodes})
 
     def start(e: int) -> np.ndarray:
         obs, _ = envs[e].reset(seed=int(state.rng.integers(2**63)))
@@ -310,11 +311,11 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
                 state.episodes += 1
                 in_flight -= 1
                 recent.append(info["outcome"] == "success")
-                metrics.write(json.dumps({
+                metrics.write({
                     "episode": state.episodes, "outcome": info["outcome"], "steps": info["step"],
                     "epsilon": round(epsilon, 4), "loss": None if math.isnan(loss) else round(loss, 5),
                     "updates": learner.updates, "replay": len(replay),
-                    "wall_s": round(wall_at_start + time.perf_counter() - session_start, 1)}) + "\n")
+                    "wall_s": round(wall_at_start + time.perf_counter() - session_start, 1)})
                 bar.update(1)
                 if recipe.updates_per_episode and len(replay) >= recipe.learning_starts:
                     learn(recipe.updates_per_episode)
@@ -376,19 +377,54 @@ def _checkpoint(run: Path, config: TrainConfig, policy: Policy, state: _State, m
     success = result.get("success")
     path = run / "checkpoints" / f"ep{state.episodes:06d}.pt"
     save_checkpoint(path, policy.network, _metadata(config, state.episodes, success))
-    metrics.write(json.dumps({"checkpoint": path.name, "episode": state.episodes, "eval": result,
-                              "wall_s": round(state.wall_s, 1)}) + "\n")
+    metrics.write({"checkpoint": path.name, "episode": state.episodes, "eval": result,
+                   "wall_s": round(state.wall_s, 1)})
     metrics.flush()
     if success is not None and success > state.best_success:
         state.best_success = success
         save_checkpoint(run / "best.pt", policy.network, _metadata(config, state.episodes, success))
 
 
-def _open_metrics(path: Path, episodes: int):
-    """The metrics file for appending, without lines past `episodes` (a killed run's tail,
-    which the resumed run plays again)."""
-    if path.exists():
-        kept = [line for line in path.read_text().splitlines(keepends=True)
-                if line.endswith("\n") and json.loads(line).get("episode", 0) <= episodes]
-        path.write_text("".join(kept))
-    return open(path, "a")
+class _Metrics:
+    """metrics.jsonl, and TensorBoard scalars beside it when TensorBoard is installed.
+
+    Opened at `episodes`, both drop what a killed run wrote past it (the resumed run plays
+    those episodes again).
+    """
+
+    def __init__(self, run: Path, episodes: int):
+        path = run / "metrics.jsonl"
+        if path.exists():
+            kept = [line for line in path.read_text().splitlines(keepends=True)
+                    if line.endswith("\n") and json.loads(line).get("episode", 0) <= episodes]
+            path.write_text("".join(kept))
+        self.file = open(path, "a")
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+        except ImportError:
+            self.board = None
+        else:
+            self.board = SummaryWriter(str(run / "tensorboard"), purge_step=episodes + 1)
+
+    def write(self, entry: dict) -> None:
+        self.file.write(json.dumps(entry) + "\n")
+        if self.board is None:
+            return
+        if "outcome" in entry:
+            scalars = {"train/success": float(entry["outcome"] == "success"), "train/steps": entry["steps"],
+                       "train/epsilon": entry["epsilon"], "train/loss": entry["loss"]}
+        else:
+            scalars = {f"eval/{k}": v for k, v in entry.get("eval", {}).items()}
+        for tag, value in scalars.items():
+            if value is not None:
+                self.board.add_scalar(tag, value, entry["episode"])
+
+    def flush(self) -> None:
+        self.file.flush()
+        if self.board is not None:
+            self.board.flush()
+
+    def close(self) -> None:
+        self.file.close()
+        if self.board is not None:
+            self.board.close()

@@ -134,3 +134,21 @@ def test_a_resumed_run_may_train_longer_with_more_updates_but_change_nothing_els
     with pytest.raises(ValueError, match="only episodes, updates_per_step of its recipe, not lr"):
         train(dataclasses.replace(longer, recipe=dataclasses.replace(longer.recipe, lr=1e-3)), resume=True,
               progress=False)
+
+
+def test_tensorboard_scalars_follow_the_metrics_when_installed(tmp_path):
+    pytest.importorskip("tensorboard")
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    run = train(dataclasses.replace(_config(tmp_path / "run"), recipe=dataclasses.replace(TINY, episodes=4)),
+                progress=False)
+    board = EventAccumulator(str(run / "tensorboard"))
+    board.Reload()
+    lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    episodes = [x for x in lines if "outcome" in x]
+    success = board.Scalars("train/success")
+    assert [e.step for e in success] == [x["episode"] for x in episodes]
+    assert [e.value for e in success] == [float(x["outcome"] == "success") for x in episodes]
+    checkpoint = next(x for x in lines if "checkpoint" in x)
+    [evaluated] = board.Scalars("eval/success")
+    assert (evaluated.step, evaluated.value) == (checkpoint["episode"], pytest.approx(checkpoint["eval"]["success"]))

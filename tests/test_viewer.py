@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dacoop.controllers import FixedApf
+from dacoop.controllers import FixedApf, controller_spec
 from dacoop.env import PursuitEnv
 from dacoop.viewer.app import Viewer
 from dacoop.viewer.cli import add_replay_parser, add_view_arguments, add_view_parser
@@ -392,7 +392,10 @@ def _parser() -> argparse.ArgumentParser:
 
 def test_view_defaults_are_the_training_arena_on_loopback():
     args = _parser().parse_args(["view"])
-    assert (args.arena, args.pursuers, args.controller, args.eta, args.lam) == ("training", None, None, 0.15, 0.5)
+    assert (args.arena, args.pursuers, args.controller, args.eta, args.lam) == ("training", None, None, None, None)
+    # Unset parameters resolve to the controller's defaults.
+    apf, modified = controller_spec(args.controller or "apf", args.eta, args.lam), controller_spec("modified-apf", None, 0.75)
+    assert (apf.eta, apf.lam, modified.eta, modified.lam) == (0.15, 0.5, 0.15, 0.75)
     assert (args.host, args.port, args.speed, args.record) == ("127.0.0.1", 8080, "1x", None)
     assert _parser().parse_args(["train", "--view"]).view and not _parser().parse_args(["train"]).view
 

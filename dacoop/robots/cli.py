@@ -20,6 +20,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from dacoop.controllers import add_controller_arguments, controller_spec
+
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 A3_M = (0.297, 0.420)
 
@@ -39,11 +41,7 @@ def add_robots_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--lab", help="lab file or shipped lab name (with --simulate: default simulated-lab)")
     p.add_argument("--simulate", action="store_true",
                    help="fake robots on pseudo-terminals and synthetic cameras instead of hardware")
-    p.add_argument("--controller", choices=("apf", "modified-apf", "policy"), default=None,
-                   help="pursuer controller (default: the shipped DACOOP policy, APF where none ships)")
-    p.add_argument("--policy", default="default", help="checkpoint for --controller policy")
-    p.add_argument("--eta", type=float, default=0.15, help="APF repulsion gain eta")
-    p.add_argument("--lambda", dest="lam", type=float, default=0.5, help="APF teammate parameter lambda in m")
+    add_controller_arguments(p, None, "default: the shipped DACOOP policy, APF where none ships")
     p.add_argument("--seed", type=int, default=0, help="seeds the evader's zigzag and simulated starts")
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
     p.add_argument("--view", type=_address, default=None, metavar="[HOST:]PORT", help="serve the live viewer")
@@ -86,11 +84,9 @@ def add_calibrate_parser(subparsers) -> argparse.ArgumentParser:
 # --- dacoop robots -----------------------------------------------------------------------------
 
 def _controller_spec(args):
-    from dacoop.controllers import ControllerSpec
-
     if args.controller is None:
         return None
-    return ControllerSpec(kind=args.controller, eta=args.eta, lam=args.lam, policy=args.policy)
+    return controller_spec(args.controller, args.eta, args.lam, args.policy)
 
 
 def _open_view(address):

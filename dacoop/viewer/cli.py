@@ -11,7 +11,8 @@ from __future__ import annotations
 import argparse
 import time
 
-from dacoop.viewer.settings import CONTROLLERS, D3QN_POLICY, DEFAULT_POLICY, SPEEDS, ViewerConfig
+from dacoop.controllers import add_controller_arguments, controller_spec
+from dacoop.viewer.settings import CONTROLLERS, D3QN_POLICY, SPEEDS, ViewerConfig
 
 
 def _address_arguments(parser: argparse.ArgumentParser, port: int) -> None:
@@ -38,12 +39,7 @@ def add_view_parser(subparsers) -> argparse.ArgumentParser:
     view.add_argument("--arena", default="training", help="shipped arena name or arena JSON file (watched: saving "
                                                            "it reloads it at the next episode)")
     view.add_argument("--pursuers", type=int, default=None, help="number of pursuers (default: the arena's)")
-    view.add_argument("--controller", choices=tuple(CONTROLLERS), default=None,
-                      help="pursuer controller (default: policy if its checkpoint loads, else apf)")
-    view.add_argument("--eta", type=float, default=0.15, help="APF repulsion gain eta (apf, modified-apf)")
-    view.add_argument("--lambda", dest="lam", type=float, default=0.5, help="APF teammate parameter lambda in m")
-    view.add_argument("--policy", default=DEFAULT_POLICY,
-                      help=f"learned policy checkpoint (default {DEFAULT_POLICY!r}: the shipped DACOOP policy)")
+    add_controller_arguments(view, None, "default: policy if its checkpoint loads, else apf")
     view.add_argument("--d3qn-policy", default=D3QN_POLICY, help="D3QN baseline checkpoint")
     view.add_argument("--seed", type=int, default=0, help="seed of the first episode; each next one adds 1")
     view.add_argument("--speed", choices=tuple(SPEEDS), default="1x", help="simulated time per wall time")
@@ -57,8 +53,9 @@ def add_view_parser(subparsers) -> argparse.ArgumentParser:
 def run_view(args: argparse.Namespace) -> int:
     from dacoop.viewer.app import Viewer
 
-    config = ViewerConfig(arena=args.arena, n_pursuers=args.pursuers, controller=args.controller, eta=args.eta,
-                          lam=args.lam, policy=args.policy, d3qn_policy=args.d3qn_policy, seed=args.seed,
+    apf = controller_spec(args.controller or "apf", args.eta, args.lam)
+    config = ViewerConfig(arena=args.arena, n_pursuers=args.pursuers, controller=args.controller, eta=apf.eta,
+                          lam=apf.lam, policy=args.policy, d3qn_policy=args.d3qn_policy, seed=args.seed,
                           speed=args.speed, record_dir=args.record, host=args.host, port=args.port)
     viewer = Viewer(config)
     for kind, reason in viewer.unavailable.items():
