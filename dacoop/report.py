@@ -4,7 +4,7 @@ Reads each run's metrics.jsonl (the greedy evaluations of its checkpoints) and t
 files written by `dacoop eval --json` (named LABEL-ARENA-N.json, LABEL one of policy, d3qn,
 modified). Usage:
 
-    dacoop report --run DACOOP=runs/fast-s0 --evals runs/eval --out docs
+    dacoop report --run DACOOP=runs/fast-s0 --evals runs/eval --out docs [--ablation runs/ablate/ablation.json]
 """
 
 from __future__ import annotations
@@ -90,6 +90,26 @@ def bars(groups: list[str], series: dict[str, list[float | None]], title: str, o
     plt.close(fig)
 
 
+def ablation_section(path: Path, figure: Path) -> list[str]:
+    """A table and a bar chart of scripts/ablate_fast.py's variants."""
+    variants = json.loads(path.read_text())
+    bars(list(variants), {
+        "training episodes, second half": [100 * v["train_success_second_half"] for v in variants.values()],
+        "last checkpoint, greedy": [100 * (v["last_checkpoint_success"] or 0.0) for v in variants.values()],
+    }, "Ablations of the fast recipe (same seed and episodes)", figure)
+    lines = ["## Which of the fast recipe's choices matter", "",
+             f"Made by `python scripts/ablate_fast.py` (`{path}`): each variant undoes one choice and trains "
+             "from the same seed for the same episodes.", "",
+             "| variant | change | training success, second half | last checkpoint | updates | wall time (s) |",
+             "|---|---|---|---|---|---|"]
+    for name, v in variants.items():
+        change = ", ".join(f"{k} {x}" for k, x in v["change"].items()) or "none"
+        last = "-" if v["last_checkpoint_success"] is None else f"{100 * v['last_checkpoint_success']:.0f} %"
+        lines.append(f"| {name} | {change} | {100 * v['train_success_second_half']:.1f} % | {last} | "
+                     f"{v['updates']} | {v['wall_s']:.0f} |")
+    return lines + ["", f"![ablation]({figure.name})", ""]
+
+
 def pct(summary: dict | None) -> str:
     if summary is None:
         return "not run"
@@ -102,6 +122,7 @@ def add_report_parser(subparsers) -> None:
     parser = subparsers.add_parser("report", help="turn runs and evaluations into docs/results.md with figures")
     parser.add_argument("--run", dest="runs", action="append", default=[], help="LABEL=RUN_FOLDER (repeatable)")
     parser.add_argument("--evals", default="runs/eval", help="folder of `dacoop eval --json` files")
+    parser.add_argument("--ablation", help="ablation.json written by scripts/ablate_fast.py")
     parser.add_argument("--out", default="docs")
     parser.set_defaults(run=report)
 
@@ -152,6 +173,8 @@ def report(args: argparse.Namespace) -> int:
             lines.append(f"| {r['episode']} | {100 * e['success']:.0f} % | {100 * e['collision']:.0f} % | "
                          f"{100 * e['timeout']:.0f} % | {r['wall_s']:.0f} |")
         lines.append("")
+    if args.ablation:
+        lines += ablation_section(Path(args.ablation), out / "ablation.png")
     notes = out / "results-notes.md"  # hand-written: how the shipped policy was made, what differs and why
     if notes.exists():
         lines += [notes.read_text()]

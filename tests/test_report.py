@@ -1,0 +1,46 @@
+"""dacoop report: runs, evaluations and ablations into docs/results.md with its figures."""
+
+import json
+
+from dacoop.cli import build_parser
+from dacoop.evaluate import EpisodeResult, EvalResult
+
+
+def _evaluation(path, controller, arena, n, outcomes):
+    result = EvalResult(controller, arena, n, 1000)
+    result.episodes = [EpisodeResult(k, outcome, 300) for k, outcome in enumerate(outcomes)]
+    result.write_json(path)
+
+
+def test_report_writes_tables_and_figures_from_real_files(tmp_path):
+    run, evals, out = tmp_path / "run", tmp_path / "eval", tmp_path / "docs"
+    run.mkdir()
+    evals.mkdir()
+    (run / "config.json").write_text(json.dumps({"recipe": {"name": "fast"}, "seed": 0, "arena": "training",
+                                                  "n_pursuers": 3}))
+    lines = [{"episode": 1, "outcome": "success", "steps": 300},
+             {"checkpoint": "ep000500.pt", "episode": 500, "wall_s": 100.0,
+              "eval": {"success": 0.25, "collision": 0.5, "timeout": 0.25}}]
+    (run / "metrics.jsonl").write_text("".join(json.dumps(x) + "\n" for x in lines))
+    # 3 of 4 captures: 75.0 %; its Wilson interval (z 1.96) is 30.1-95.4 %.
+    _evaluation(evals / "policy-training-3.json", "policy", "training", 3, ["success"] * 3 + ["collision"])
+    _evaluation(evals / "modified-apf-training.json", "modified", "training", 3, ["success", "timeout"])
+    ablation = tmp_path / "ablation.json"
+    ablation.write_text(json.dumps({"fast": {"change": {}, "train_success_second_half": 0.5,
+                                            "last_checkpoint_success": 0.4, "updates": 10, "wall_s": 5.0},
+                                   "n_step_1": {"change": {"n_step": 1}, "train_success_second_half": 0.25,
+                                                "last_checkpoint_success": None, "updates": 10, "wall_s": 6.0}}))
+    (out).mkdir()
+    (out / "results-notes.md").write_text("## Notes by hand\n")
+
+    args = build_parser().parse_args(["report", "--run", f"DACOOP={run}", "--evals", str(evals), "--out", str(out),
+                                      "--ablation", str(ablation)])
+    assert args.run(args) == 0
+    text = (out / "results.md").read_text()
+    assert "| DACOOP | 75.0 % (30.1-95.4) | 94 % | not run | 58 % |" in text
+    assert "| modified APF | 50.0 % (9.5-90.5) | 14.6 % |" in text
+    assert "| 500 | 25 % | 50 % | 25 % | 100 |" in text
+    assert "| n_step_1 | n_step 1 | 25.0 % | - | 10 | 6 |" in text
+    assert text.rstrip().endswith("## Notes by hand")
+    for figure in ("learning-curve.png", "pursuers.png", "arenas.png", "ablation.png"):
+        assert (out / figure).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
