@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shlex
 from pathlib import Path
 
 
@@ -147,8 +148,10 @@ def report(args: argparse.Namespace) -> int:
     bars(["arena (a) training", "arena (b) validation"], arena_series, "3 pursuers: training against validation arena",
          out / "arenas.png")
 
-    lines = ["# Results", "", "Made by `dacoop report " + " ".join(f"--run {r}" for r in args.runs)
-             + f" --evals {args.evals}`. Success rates over 1000 evaluation episodes with 95 % intervals "
+    command = ["dacoop", "report", *(x for r in args.runs for x in ("--run", r)), "--evals", args.evals]
+    if args.ablation:
+        command += ["--ablation", args.ablation]
+    lines = ["# Results", "", f"Made by `{shlex.join(command)}`. Success rates over 1000 evaluation episodes with 95 % intervals "
              "unless noted.", "", "## Training against validation arena (3 pursuers)", "",
              "| controller | arena (a) | paper | arena (b) | paper |", "|---|---|---|---|---|"]
     for key, label in labels.items():
