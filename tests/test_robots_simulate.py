@@ -150,7 +150,10 @@ def test_long_run_with_repeated_faults_and_the_default_controller():
     faults = [Fault.parse(f) for f in FAULTS] + [
         Fault("lost-tag", 14.0, 1.0, "p2"), Fault("drop-port", 17.0, 1.0, "p1"),
         Fault("camera-stop", 20.0, 1.0, "cam1"), Fault("noise", 23.0, 3.0)]
-    report = Simulation(load_lab("simulated-lab"), faults, seed=3).run(None, max_duration_s=30.0, out=quiet())
+    # Seed 4: the shipped policy's episode lasts 19 to 25 s here (the loop runs in real time, so
+    # not always the same), long enough for at least the first four faults.
+    report = Simulation(load_lab("simulated-lab"), faults, seed=4).run(None, max_duration_s=30.0, out=quiet())
+    assert sum(f["injected"] for f in report["faults"]) >= 4, format_report(report)
     assert report["outcome"] in ("stopped", "success", "collision"), format_report(report)
     assert report["error"] is None and report["loop_rate_hz"] == pytest.approx(15.0, abs=0.5)
     assert all(f["handled"] for f in report["faults"] if f["injected"]), format_report(report)

@@ -302,7 +302,12 @@ class Simulation:
             except Exception as exc:  # reported; the robots were stopped by the loop
                 error = f"{type(exc).__name__}: {exc}"
                 result = self.session.result
+            ended_s = self.session.elapsed_s
             time.sleep(0.1)  # let the last Stop frames reach the robots before reading their states
+            if self.session.started_s is not None:
+                # The end of the run stops every robot: a fault whose robots it stopped in
+                # time counts as handled, even when the episode ended before the loop's rule did.
+                self._sample(self.session, ended_s)
             return self._report(result, error)
         finally:
             self.close()
@@ -359,6 +364,9 @@ class Simulation:
                 for server in self._servers_of(fault.target):
                     server.inject_noise(self._rng.bytes(NOISE_BYTES_PER_TICK), toward="host")
                     server.inject_noise(self._rng.bytes(NOISE_BYTES_PER_TICK), toward="robots")
+        self._sample(session, t)
+
+    def _sample(self, session: Session, t: float) -> None:
         link = session.backend.link
         reconnects = sum(link.link(r.robot_id).counters().reconnects for r in self.agents)
         bad = (sum(link.link(r.robot_id).counters().bad_frames for r in self.agents)
