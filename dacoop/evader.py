@@ -180,7 +180,7 @@ def evader_step(
         esc = _unit(fx, fy, state.heading)
 
     # 3. Obstacle repulsion, the pursuers' law with the evader's constants.
-    gain = float(repulsion_gain(obstacle_m, params.eta, params.influence_m, params.robot_radius_m))
+    gain = repulsion_gain(obstacle_m, params.eta, params.influence_m, params.robot_radius_m)
     rep_x, rep_y = gain * away_x, gain * away_y
 
     # 4. Wall following when the repulsion outweighs the escape along it.

@@ -54,24 +54,18 @@ class ApfResult(NamedTuple):
     """|F_in| >= B: wall following (where it fires) takes the side of F_in, not of the heading."""
 
 
-def repulsion_gain(distance_m, eta, influence_m: float, radius_m: float):
-    """Scale k of the obstacle law F = k (x - x_o), for a float or an array of centre distances.
+def repulsion_gain(distance_m: float, eta: float, influence_m: float, radius_m: float) -> float:
+    """Scale k of the obstacle law F = k (x - x_o), for one centre distance.
 
     F = eta (1/s - 1/rho0) / s^2 (x - x_o) / d with s = d - radius, and 0 from d = rho0 on.
     The centre distance is floored at radius + MIN_SURFACE_GAP_M, which keeps the force finite
     (and zero at d = 0, where the direction is undefined).
     """
-    floor_m = radius_m + MIN_SURFACE_GAP_M
-    if isinstance(distance_m, float):
-        if not distance_m < influence_m:
-            return 0.0
-        clamped_m = max(distance_m, floor_m)
-    else:
-        clamped_m = np.maximum(distance_m, floor_m)
+    if not distance_m < influence_m:
+        return 0.0
+    clamped_m = max(distance_m, radius_m + MIN_SURFACE_GAP_M)
     surface_m = clamped_m - radius_m
-    return eta * (1.0 / surface_m - 1.0 / influence_m) / (surface_m * surface_m * clamped_m) * (
-        distance_m < influence_m
-    )
+    return eta * (1.0 / surface_m - 1.0 / influence_m) / (surface_m * surface_m * clamped_m)
 
 
 # -- the laws for one pursuer, on complex numbers ------------------------------------------

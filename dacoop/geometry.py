@@ -40,21 +40,9 @@ def rotate90(v: np.ndarray) -> np.ndarray:
     return np.stack([-v[..., 1], v[..., 0]], axis=-1)
 
 
-def dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise dot products."""
-    return a[..., 0] * b[..., 0] + a[..., 1] * b[..., 1]
-
-
 def wrap_angle(a: np.ndarray) -> np.ndarray:
     """Angles wrapped into [-pi, pi)."""
     return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
-
-
-def bearing(heading: np.ndarray, direction: np.ndarray) -> np.ndarray:
-    """Signed angle from unit heading rows to direction rows, counter-clockwise positive, in [-pi, pi]."""
-    hx, hy = heading[..., 0], heading[..., 1]
-    dx, dy = direction[..., 0], direction[..., 1]
-    return np.arctan2(hx * dy - hy * dx, hx * dx + hy * dy)
 
 
 def angle_of(v: np.ndarray) -> np.ndarray:

@@ -27,12 +27,6 @@ def phi(distance_m: float, params: RewardParams) -> float:
     return 0.0
 
 
-def potential(distance_m: np.ndarray, params: RewardParams) -> np.ndarray:
-    """Phi of each distance to the evader."""
-    flat = np.asarray(distance_m, dtype=float).ravel().tolist()
-    return np.array([phi(d, params) for d in flat]).reshape(np.shape(distance_m))
-
-
 class StepReward(NamedTuple):
     """One step's rewards for N pursuers; arrays are (N,)."""
 

@@ -143,7 +143,8 @@ def test_overlapping_teammates_and_obstacles_stay_finite_and_push_apart():
     assert np.all(np.isfinite(f_r))
     assert f_r[0, 1] > 1e3 and f_r[0, 0] == 0.0
     np.testing.assert_array_equal(f_r[1], [0.0, 0.0])  # no direction at the obstacle point itself
-    assert float(repulsion_gain(0.05, 0.01, 0.8, 0.1)) > 0.0
+    assert repulsion_gain(0.05, 0.01, 0.8, 0.1) > 0.0
+    assert repulsion_gain(0.8, 0.15, 0.8, 0.1) == 0.0
 
 
 # Wall following: pursuer at (1, 0.3) going for the evader at (1, 2) with a wall point right

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from dacoop.params import RewardParams
-from dacoop.rewards import TERMS, phi, potential, step_reward
+from dacoop.rewards import TERMS, phi, step_reward
 
 P = RewardParams()
 UP = np.array([[0.0, 1.0]])
@@ -27,7 +27,6 @@ def terms(**kw):
 
 def test_potential_bands():
     d = np.array([0.1, 0.399, 0.4, 0.59, 0.6, 0.79, 0.8, 3.0])
-    np.testing.assert_array_equal(potential(d, P), [15, 15, 10, 10, 5, 5, 0, 0])
     assert [phi(x, P) for x in d.tolist()] == [15, 15, 10, 10, 5, 5, 0, 0]
 
 
