@@ -13,7 +13,7 @@ import numpy as np
 
 from dacoop import PursuitEnv
 from dacoop.evader import evader_step
-from dacoop.forces import apf_step
+from dacoop.forces import decide
 from dacoop.params import N_ACTIONS, action_parameters
 
 
@@ -55,16 +55,18 @@ def main() -> None:
     n = env.n
     phys = env.physics
     positions = phys.positions.copy()
-    eta, lam = action_parameters(actions[0])
+    evader_point = phys.nearest_obstacles(positions[n:])[0][0]
+    zs, hs, zo = env._zs, env._hs, env._zo
+    etas, lams = action_parameters(actions[0])
+    etas, lams = etas.tolist(), lams.tolist()
     velocities = np.zeros((n + 1, 2))
     parts = {
         "physics step (pymunk)": lambda: phys.step(velocities, 0.1),
         f"nearest obstacles ({n + 1} queries)": lambda: phys.nearest_obstacles(positions),
         "sensing (queries, distances)": env._sense,
-        "potential field + wall following": lambda: apf_step(
-            positions[:n], env.headings, positions[n], env._points, eta, lam, env.apf),
+        "potential field + wall following": lambda: decide(zs[:n], hs, zs[n], zo, etas, lams, env.apf),
         "evader policy": lambda: evader_step(
-            positions[n], env.evader_state, positions[:n], env._evader_point, env.evader_params, env.rng),
+            positions[n], env.evader_state, positions[:n], evader_point, env.evader_params, env.rng),
         "observation": env._observe,
         "snapshot (on demand only)": env.snapshot,
     }

@@ -40,6 +40,7 @@ Every step's details (forces, wall following, evader mode, ...) are in ``snapsho
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -48,15 +49,16 @@ import numpy as np
 
 from dacoop.arena import Arena, load_arena
 from dacoop.evader import EvaderState, evader_step
-from dacoop.forces import apf_step
-from dacoop.geometry import as_complex, normalize
-from dacoop.observation import observation_size, observe
+from dacoop.forces import Decision, as_result, decide, per_pursuer
+from dacoop.geometry import as_complex, as_planar, normalize
+from dacoop.observation import observation_size, observe_complex
 from dacoop.params import (
+    ACTION_TABLE,
+    N_ACTIONS,
     ApfParams,
     EvaderParams,
     RewardParams,
     WorldParams,
-    action_parameters,
     heading_table,
 )
 from dacoop.physics import Physics
@@ -65,8 +67,9 @@ from dacoop.rewards import step_reward
 ACTION_SPACES = ("dacoop", "heading")
 MODES = ("train", "eval")
 EVADER = "evader"
-_UP = np.array([0.0, 1.0])
-_HEADINGS = heading_table()
+_UP = 1j
+"""Every robot starts facing +y (headings are complex x + iy inside a step)."""
+_HEADINGS = as_complex(heading_table()).tolist()
 
 
 @dataclass(frozen=True)
@@ -142,8 +145,7 @@ class PursuitEnv:
         self.physics = backend if backend is not None else Physics(self.arena, self.n, world.robot_radius_m, substeps)
         self.observation_size = observation_size(self.n)
         self._rng = np.random.default_rng()
-        self._full_speed = np.full(self.n, world.pursuer_speed_mps)
-        self._self_pairs = np.diag(np.full(self.n, np.inf))
+        self._full_speed = [world.pursuer_speed_mps] * self.n
         self._started = False
 
     # -- episode ---------------------------------------------------------------------------
@@ -161,53 +163,54 @@ class PursuitEnv:
         n = self.n
         self.step_count = 0
         self.outcome: str | None = None
-        self.headings = np.tile(_UP, (n, 1))
+        self._hs = [_UP] * n
         self.evader_state = EvaderState.initial()
+        self._captured = [False] * n
         self.captured = np.zeros(n, dtype=bool)
         self._any_captured = False
         self.collided = np.zeros(n, dtype=bool)
         self.rewards = np.zeros(n)
-        self._decision = self._no_forces()
-        self._evader_mode, self._evader_force = "zigzag", np.zeros(2)
+        self._set_decisions([Decision(0j, 0j, 0j, 0j, h, False, False) for h in self._hs])
+        self._evader_mode, self._evader_force = "zigzag", (0.0, 0.0)
         self._controlled: tuple = ()
         self._sense()
         self._started = True
         return self._observe(), {"outcome": None, "step": 0}
 
-    def _no_forces(self, **given) -> dict:
-        n = self.n
-        zeros = np.zeros((n, 2))
-        return dict(F_a=zeros, F_r=zeros, F_in=zeros, F=zeros, wall_following=np.zeros(n, bool),
-                    wall_follow_by_teammates=np.zeros(n, bool), eta=np.zeros(n), lam=np.zeros(n)) | given
+    def _set_decisions(self, decisions: list[Decision], etas=None, lams=None) -> None:
+        self._decisions = decisions
+        self._etas = etas if etas is not None else [0.0] * self.n
+        self._lams = lams if lams is not None else [0.0] * self.n
 
     def step(self, actions: np.ndarray, overrides: Mapping | None = None):
         """Advance one step with one action index per pursuer; see the module docstring."""
         actions = np.asarray(actions)
         if actions.shape != (self.n,) or actions.dtype.kind not in "iu":
             raise ValueError(f"actions must be {self.n} integers, got {actions!r}")
+        listed = actions.tolist()  # (min and max of a short list: cheaper than numpy's)
+        if min(listed) < 0 or max(listed) >= N_ACTIONS:
+            raise ValueError(f"actions must be in 0..{N_ACTIONS - 1}, got {listed}")
         if self.action_space == "heading":
-            if actions.min() < 0 or actions.max() >= len(_HEADINGS):
-                raise ValueError(f"actions must be in 0..{len(_HEADINGS) - 1}, got {actions.tolist()}")
             self._check_running()
-            headings = _HEADINGS[actions]
-            self._decision = self._no_forces(F=headings)
-            return self._advance(headings, overrides)
-        return self.step_parameters(*action_parameters(actions), overrides=overrides)
+            hs = [_HEADINGS[a] for a in listed]
+            self._set_decisions([Decision(0j, 0j, 0j, h, h, False, False) for h in hs])
+            return self._advance(hs, overrides)
+        self._check_running()
+        etas, lams = zip(*(ACTION_TABLE[a] for a in listed))
+        return self._follow_field(etas, lams, overrides)
 
     def step_parameters(self, eta: np.ndarray, lam: np.ndarray, overrides: Mapping | None = None):
         """Advance one step with explicit (eta, lambda) per pursuer (controllers outside the action table)."""
         if self.action_space != "dacoop":
             raise ValueError("step_parameters needs action_space='dacoop'")
         self._check_running()
-        eta, lam = np.asarray(eta, dtype=float), np.asarray(lam, dtype=float)
-        if eta.ndim == 0:
-            eta, lam = np.full(self.n, eta), np.full(self.n, lam)
-        positions = self.physics.positions[: self.n]
-        result = apf_step(positions, self.headings, self.physics.positions[self.n], self._points, eta, lam, self.apf)
-        self._decision = dict(F_a=result.F_a, F_r=result.F_r, F_in=result.F_in, F=result.F,
-                              wall_following=result.wall_following,
-                              wall_follow_by_teammates=result.by_teammates, eta=eta, lam=lam)
-        return self._advance(result.heading, overrides)
+        return self._follow_field(per_pursuer(eta, self.n), per_pursuer(lam, self.n), overrides)
+
+    def _follow_field(self, etas, lams, overrides: Mapping | None):
+        n, zs = self.n, self._zs
+        decisions = decide(zs[:n], self._hs, zs[n], self._zo, etas, lams, self.apf)
+        self._set_decisions(decisions, etas, lams)
+        return self._advance([d.heading for d in decisions], overrides)
 
     def _check_running(self) -> None:
         if not self._started:
@@ -215,44 +218,48 @@ class PursuitEnv:
         if self.outcome is not None:
             raise RuntimeError(f"the episode has ended ({self.outcome}); call reset()")
 
-    def _advance(self, headings: np.ndarray, overrides: Mapping | None):
+    def _advance(self, hs: list[complex], overrides: Mapping | None):
+        # The step works on plain Python numbers (positions and headings as complex x + iy,
+        # flags as bools) and builds arrays only for what it returns: for a handful of pursuers
+        # one numpy call costs more than the arithmetic it would replace.
         world, n = self.world, self.n
-        active = ~self.captured
-        old_headings = self.headings
+        captured = self._captured
+        active = [not done for done in captured]
+        old_hs = self._hs
         if self._any_captured:
-            headings = np.where(active[:, None], headings, old_headings)
-            speeds = active * world.pursuer_speed_mps
+            hs = [old if done else h for h, old, done in zip(hs, old_hs, captured)]
+            speeds = [0.0 if done else world.pursuer_speed_mps for done in captured]
         else:
             speeds = self._full_speed
         evader_velocity = self._evader_velocity()
         self._controlled = ()
         if overrides:
-            headings, speeds, evader_velocity = self._apply_overrides(overrides, headings, speeds, evader_velocity)
-        velocities = np.empty((n + 1, 2))
-        velocities[:n] = headings * speeds[:, None]
-        velocities[n] = evader_velocity
+            hs, speeds, evader_velocity = self._apply_overrides(overrides, hs, speeds, evader_velocity)
+        velocities = [(h.real * v, h.imag * v) for h, v in zip(hs, speeds)]
+        velocities.append(evader_velocity)
         contacts = self.physics.step(velocities, world.dt_s)
-        self.headings = headings
+        self._hs = hs
         self.step_count += 1
 
         old_distance = self._evader_distance
         capture_distance = self.capture_distance_m
         self._sense()
-        newly = active & (self._evader_distance <= capture_distance)
-        # (count_nonzero: a third of the cost of .any() and .all() on arrays this small)
-        if np.count_nonzero(newly):
-            self.captured = self.captured | newly
+        newly = [on and d <= capture_distance for on, d in zip(active, self._evader_distance)]
+        if any(newly):
+            self._captured = [done or now for done, now in zip(captured, newly)]
+            self.captured = np.array(self._captured)
             self._any_captured = True
             self._add_virtual_obstacles()
         reward = step_reward(
-            active, newly, old_headings, headings, self._obstacle_distance, contacts.obstacle,
-            self._teammate_distance, contacts.teammate, old_distance, self._evader_distance,
-            self.reward_params, self._approach_gain,
+            active, newly, [(h.real, h.imag) for h in old_hs], [(h.real, h.imag) for h in hs],
+            self._obstacle_distance, contacts.obstacle, self._teammate_distance, contacts.teammate,
+            old_distance, self._evader_distance, self.reward_params, self._approach_gain,
         )
         self.rewards, self.collided = reward.total, reward.collided
+        # (count_nonzero: a third of the cost of .any() on arrays this small)
         any_collided = np.count_nonzero(self.collided) > 0
 
-        if np.count_nonzero(self.captured) == n:
+        if all(self._captured):
             self.outcome = "success"
         elif any_collided and self.mode == "eval":
             self.outcome = "collision"
@@ -265,8 +272,8 @@ class PursuitEnv:
         info = {
             "outcome": self.outcome,
             "step": self.step_count,
-            "active": active,
-            "newly_captured": newly,
+            "active": np.array(active),
+            "newly_captured": np.array(newly),
             "captured": self.captured,
             "collided": self.collided,
             "reward_terms": reward.terms,
@@ -275,38 +282,39 @@ class PursuitEnv:
         truncated = self.outcome == "timeout"
         return self._observe(), self.rewards, terminated, truncated, info
 
-    def _evader_velocity(self) -> np.ndarray:
+    def _evader_velocity(self) -> list[float]:
         positions = self.physics.positions
         if self._any_captured:
-            self._evader_mode, self._evader_force = "stopped", np.zeros(2)
-            return np.zeros(2)
+            self._evader_mode, self._evader_force = "stopped", (0.0, 0.0)
+            return [0.0, 0.0]
         velocity, self.evader_state, decision = evader_step(
             positions[self.n], self.evader_state, positions[: self.n], self._evader_point, self.evader_params, self._rng
         )
         self._evader_mode, self._evader_force = decision.mode, decision.force
-        return velocity
+        return velocity.tolist()
 
-    def _apply_overrides(self, overrides: Mapping, headings, speeds, evader_velocity):
-        headings, speeds = headings.copy(), speeds.copy()
+    def _apply_overrides(self, overrides: Mapping, hs: list[complex], speeds: list[float], evader_velocity):
+        hs, speeds = list(hs), list(speeds)
         for agent, direction in overrides.items():
             direction = np.asarray(direction, dtype=float).reshape(2)
             moving = bool(np.any(direction))
             if agent == EVADER:
                 unit = normalize(direction)
-                evader_velocity = unit * self.evader_params.speed_mps
+                evader_velocity = (unit * self.evader_params.speed_mps).tolist()
                 if moving:
                     self.evader_state = self.evader_state._replace(heading=(float(unit[0]), float(unit[1])))
                 self._evader_mode = "external"
             elif isinstance(agent, (int, np.integer)) and 0 <= agent < self.n:
-                if self.captured[agent]:
+                if self._captured[agent]:
                     continue
                 if moving:
-                    headings[agent] = normalize(direction)
+                    x, y = normalize(direction).tolist()
+                    hs[agent] = complex(x, y)
                 speeds[agent] = self.world.pursuer_speed_mps if moving else 0.0
             else:
                 raise ValueError(f"override key must be a pursuer index 0..{self.n - 1} or {EVADER!r}, got {agent!r}")
         self._controlled = tuple(overrides)
-        return headings, speeds, evader_velocity
+        return hs, speeds, evader_velocity
 
     # -- sensing ---------------------------------------------------------------------------
 
@@ -321,13 +329,18 @@ class PursuitEnv:
         n = self.n
         points, distances = self.physics.nearest_obstacles(positions)
         self._evader_point = points[n]
-        self._obstacle_distance = distances[:n]
-        self._points = points[:n]
-        z = as_complex(positions)
-        self._evader_distance = np.abs(z[n] - z[:n])
+        self._zo = as_complex(points).tolist()[:n]
+        self._obstacle_distance = distances.tolist()[:n]
+        self._zs = zs = as_complex(positions).tolist()
+        z_evader = zs[n]
+        self._evader_distance = [abs(z_evader - z) for z in zs[:n]]
         # inf on the diagonal: a pursuer is not its own teammate.
-        self._pair_distance = np.abs(np.subtract.outer(z[:n], z[:n])) + self._self_pairs
-        self._teammate_distance = self._pair_distance.min(axis=1)
+        pair = [[math.inf] * n for _ in range(n)]
+        for i in range(n):
+            for j in range(i + 1, n):
+                pair[i][j] = pair[j][i] = abs(zs[i] - zs[j])
+        self._pair_distance = pair
+        self._teammate_distance = [min(row) for row in pair]
         self._add_virtual_obstacles()
 
     def _add_virtual_obstacles(self) -> None:
@@ -335,40 +348,42 @@ class PursuitEnv:
         from the one they capture in on."""
         if not self._any_captured:
             return
-        n = self.n
-        virtual = np.where(self.captured[None, :], self._pair_distance, np.inf)
-        j = virtual.argmin(axis=1)
-        closer = virtual[np.arange(n), j] < self._obstacle_distance
-        self._points = np.where(closer[:, None], self.physics.positions[j], self._points)
+        zs, zo, captured = self._zs, self._zo, self._captured
+        for i, (row, real_m) in enumerate(zip(self._pair_distance, self._obstacle_distance)):
+            # The nearest captured one (the lowest index among equals), if nearer than any wall.
+            distance_m, j = min((d, j) for j, d in enumerate(row) if captured[j])
+            if distance_m < real_m:
+                zo[i] = zs[j]
 
     def _observe(self) -> np.ndarray:
-        positions = self.physics.positions
-        return observe(
-            positions[: self.n], self.headings, positions[self.n], self._points, self._any_captured,
+        n, zs = self.n, self._zs
+        return observe_complex(
+            zs[:n], self._hs, zs[n], self._zo, self._any_captured,
             self.world.sensing_range_m, self.world.observation_scale_m,
         )
 
     def snapshot(self) -> Snapshot:
         """The current state and the last step's decisions (copies: safe to keep)."""
         positions = self.physics.positions
-        d = self._decision
+        n = self.n
+        forces = as_result(self._decisions)
         return Snapshot(
             step=self.step_count,
             time_s=self.step_count * self.world.dt_s,
             outcome=self.outcome,
             arena=self.arena,
-            pursuer_positions=positions[: self.n].copy(),
-            pursuer_headings=self.headings.copy(),
-            evader_position=positions[self.n].copy(),
+            pursuer_positions=positions[:n].copy(),
+            pursuer_headings=as_planar(self._hs),
+            evader_position=positions[n].copy(),
             evader_heading=np.array(self.evader_state.heading, dtype=float),
-            F_a=np.array(d["F_a"]), F_r=np.array(d["F_r"]), F_in=np.array(d["F_in"]), F=np.array(d["F"]),
-            wall_following=np.array(d["wall_following"]),
-            wall_follow_by_teammates=np.array(d["wall_follow_by_teammates"]),
-            eta=np.array(d["eta"]), lam=np.array(d["lam"]),
+            F_a=forces.F_a, F_r=forces.F_r, F_in=forces.F_in, F=forces.F,
+            wall_following=forces.wall_following,
+            wall_follow_by_teammates=forces.by_teammates,
+            eta=np.array(self._etas, dtype=float), lam=np.array(self._lams, dtype=float),
             captured=self.captured.copy(),
             collided=self.collided.copy(),
-            nearest_obstacle_points=self._points.copy(),
-            virtual_obstacles=positions[: self.n][self.captured].copy(),
+            nearest_obstacle_points=as_planar(self._zo),
+            virtual_obstacles=positions[:n][self.captured].copy(),
             evader_mode=self._evader_mode,
             evader_force=np.array(self._evader_force, dtype=float),
             capture_distance_m=self.capture_distance_m,

@@ -5,12 +5,14 @@ and ``apf_step``, which turns one DACOOP action (eta, lambda per pursuer) into n
 ``repulsion_gain`` is the obstacle law itself, shared with the evader (which uses it with its own
 eta, influence and radius).
 
-All public functions take and return ``(N, 2)`` float arrays, one pursuer per row, in metres.
+All public functions but ``decide`` take and return ``(N, 2)`` float arrays, one pursuer per row,
+in metres.
 Inside, each law is written for one pursuer on Python complex numbers (x + iy: a length is
 ``abs``, a +90 degree turn a product with ``1j``, a dot product ``(a * b.conjugate()).real``).
-``apf_step`` runs every environment step for a handful of pursuers, where one numpy call costs
-more than all of a pursuer's arithmetic: plain complex numbers make it twice as fast as the
-same laws on arrays for 3 pursuers, and as fast for 6.
+The environment calls ``decide`` every step for a handful of pursuers, where one numpy call
+costs more than all of a pursuer's arithmetic: plain complex numbers make it twice as fast as
+the same laws on arrays for 3 pursuers, and as fast for 6, and ``decide`` takes and returns
+them as they are (``apf_step`` is ``decide`` between arrays).
 
 Example: one pursuer heading +y, evader straight ahead, wall 0.5 m to its left, eta = 0.15::
 
@@ -116,7 +118,7 @@ def _points(v: np.ndarray, name: str) -> list[complex]:
     return as_complex(v, name).tolist()
 
 
-def _per_pursuer(value, n: int) -> list[float]:
+def per_pursuer(value, n: int) -> list[float]:
     """eta or lambda, a scalar or (N,), as N floats."""
     value = np.asarray(value, dtype=float)
     if value.ndim == 0:
@@ -126,23 +128,18 @@ def _per_pursuer(value, n: int) -> list[float]:
     return value.tolist()
 
 
-def _planar_rows(values: list) -> np.ndarray:
-    """N complex numbers as an (N, 2) float array."""
-    return as_planar(np.array(values, dtype=np.complex128))
-
-
 def attractive(positions: np.ndarray, evader: np.ndarray) -> np.ndarray:
     """(N, 2) unit vectors from each pursuer to the evader (undefined at the evader's very centre,
     which capture, at 0.2 m, keeps pursuers from reaching)."""
     z_evader = complex(evader[0], evader[1])
-    return _planar_rows([_attraction(z, z_evader) for z in _points(positions, "positions")])
+    return as_planar([_attraction(z, z_evader) for z in _points(positions, "positions")])
 
 
 def repulsive(positions: np.ndarray, obstacle_points: np.ndarray, eta, params: ApfParams) -> np.ndarray:
     """(N, 2) obstacle forces from each pursuer's nearest obstacle point; eta is (N,) or a scalar."""
     zs, zo = _points(positions, "positions"), _points(obstacle_points, "obstacle_points")
-    etas = _per_pursuer(eta, len(zs))
-    return _planar_rows([_repulsion(z, o, e, params) for z, o, e in zip(zs, zo, etas)])
+    etas = per_pursuer(eta, len(zs))
+    return as_planar([_repulsion(z, o, e, params) for z, o, e in zip(zs, zo, etas)])
 
 
 def inter_individual(positions: np.ndarray, lam, params: ApfParams) -> np.ndarray:
@@ -151,8 +148,8 @@ def inter_individual(positions: np.ndarray, lam, params: ApfParams) -> np.ndarra
     Over the other pursuers (captured ones too) closer than the sensing range; 0 when none is.
     """
     zs = _points(positions, "positions")
-    lams = _per_pursuer(lam, len(zs))
-    return _planar_rows([_teammates(i, zs, lams[i], params) for i in range(len(zs))])
+    lams = per_pursuer(lam, len(zs))
+    return as_planar([_teammates(i, zs, lams[i], params) for i in range(len(zs))])
 
 
 def wall_follow(F_a, F_r, F_in, headings, params: ApfParams):
@@ -164,7 +161,50 @@ def wall_follow(F_a, F_r, F_in, headings, params: ApfParams):
     """
     rows = zip(_points(F_a, "F_a"), _points(F_r, "F_r"), _points(F_in, "F_in"), _points(headings, "headings"))
     f, wall_following, by_teammates = zip(*(_follow(a, r, i, h, params) for a, r, i, h in rows))
-    return _planar_rows(list(f)), np.array(wall_following), np.array(by_teammates)
+    return as_planar(list(f)), np.array(wall_following), np.array(by_teammates)
+
+
+class Decision(NamedTuple):
+    """One pursuer's APF decision, as complex numbers (the rows of an ``ApfResult``)."""
+
+    F_a: complex
+    F_r: complex
+    F_in: complex
+    F: complex
+    heading: complex
+    wall_following: bool
+    by_teammates: bool
+
+
+def decide(
+    zs: list[complex],
+    hs: list[complex],
+    z_evader: complex,
+    zo: list[complex],
+    etas: list[float],
+    lams: list[float],
+    params: ApfParams,
+) -> list[Decision]:
+    """``apf_step`` on Python numbers, one Decision per pursuer: what the environment calls
+    every step (it keeps its state as complex numbers, so no arrays are built on the way)."""
+    decisions = []
+    for i, (z, h) in enumerate(zip(zs, hs)):
+        f_a = _attraction(z, z_evader)
+        f_r = _repulsion(z, zo[i], etas[i], params)
+        f_in = _teammates(i, zs, lams[i], params)
+        f, wall_following, by_teammates = _follow(f_a, f_r, f_in, h, params)
+        length = abs(f)
+        # Where F is exactly zero the pursuer keeps its heading.
+        decisions.append(Decision(f_a, f_r, f_in, f, f / length if length > 0.0 else h, wall_following, by_teammates))
+    return decisions
+
+
+def as_result(decisions: list[Decision]) -> ApfResult:
+    """Decisions as one ApfResult of arrays."""
+    n = len(decisions)
+    v = as_planar(np.array([d[:5] for d in decisions], dtype=np.complex128).reshape(n, 5).T.copy())
+    flag = np.array([d[5:] for d in decisions], dtype=bool).reshape(n, 2).T
+    return ApfResult(v[0], v[1], v[2], v[3], v[4], flag[0], flag[1])
 
 
 def apf_step(
@@ -183,18 +223,5 @@ def apf_step(
     """
     zs, hs = _points(positions, "positions"), _points(headings, "headings")
     zo = _points(obstacle_points, "obstacle_points")
-    z_evader = complex(evader[0], evader[1])
-    etas, lams = _per_pursuer(eta, len(zs)), _per_pursuer(lam, len(zs))
-    vectors, flags = [], []
-    for i, (z, h) in enumerate(zip(zs, hs)):
-        f_a = _attraction(z, z_evader)
-        f_r = _repulsion(z, zo[i], etas[i], params)
-        f_in = _teammates(i, zs, lams[i], params)
-        f, wall_following, by_teammates = _follow(f_a, f_r, f_in, h, params)
-        length = abs(f)
-        # Where F is exactly zero the pursuer keeps its heading.
-        vectors.append((f_a, f_r, f_in, f, f / length if length > 0.0 else h))
-        flags.append((wall_following, by_teammates))
-    v = as_planar(np.array(vectors, dtype=np.complex128).reshape(len(zs), 5).T.copy())
-    flag = np.array(flags, dtype=bool).reshape(len(zs), 2).T
-    return ApfResult(v[0], v[1], v[2], v[3], v[4], flag[0], flag[1])
+    n = len(zs)
+    return as_result(decide(zs, hs, complex(evader[0], evader[1]), zo, per_pursuer(eta, n), per_pursuer(lam, n), params))

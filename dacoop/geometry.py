@@ -19,9 +19,9 @@ def as_complex(v: np.ndarray, name: str = "vectors") -> np.ndarray:
     return v.view(np.complex128)[:, 0]
 
 
-def as_planar(z: np.ndarray) -> np.ndarray:
-    """(...,) complex as (..., 2) floats (a view)."""
-    return z[..., None].view(np.float64)
+def as_planar(z) -> np.ndarray:
+    """(...,) complex, an array or a list, as (..., 2) floats (a view of the array)."""
+    return np.asarray(z, dtype=np.complex128)[..., None].view(np.float64)
 
 
 def norm(v: np.ndarray) -> np.ndarray:

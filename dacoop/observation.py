@@ -45,7 +45,20 @@ def observe(
     """
     zs, hs = as_complex(positions, "positions").tolist(), as_complex(headings, "headings").tolist()
     zo = as_complex(obstacle_points, "obstacle_points").tolist()
-    z_evader = complex(evader[0], evader[1])
+    return observe_complex(zs, hs, complex(evader[0], evader[1]), zo, any_captured, sensing_range_m, scale_m)
+
+
+def observe_complex(
+    zs: list[complex],
+    hs: list[complex],
+    z_evader: complex,
+    zo: list[complex],
+    any_captured: bool,
+    sensing_range_m: float,
+    scale_m: float,
+) -> np.ndarray:
+    """``observe`` with positions, headings and obstacle points as Python complex numbers x + iy
+    (the environment's own state, so no arrays are built on the way in)."""
     captured = 1.0 if any_captured else 0.0
     # One pursuer at a time on Python complex numbers: for a handful of pursuers this is half
     # the cost of the same on arrays (see dacoop.forces). The bearing of v seen from heading h

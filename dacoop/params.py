@@ -17,8 +17,9 @@ LAMBDAS = (0.03, 0.10, 0.25, 0.50, 0.75, 1.0, 2.0, 3.0)
 N_ACTIONS = len(ETAS) * len(LAMBDAS)
 
 
-_ETA_OF_ACTION = np.repeat(ETAS, len(LAMBDAS))
-_LAMBDA_OF_ACTION = np.tile(LAMBDAS, len(ETAS))
+ACTION_TABLE = tuple((eta, lam) for eta in ETAS for lam in LAMBDAS)
+"""(eta, lambda) of each action index."""
+_ETA_OF_ACTION, _LAMBDA_OF_ACTION = np.array(ACTION_TABLE).T
 
 
 def action_parameters(actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

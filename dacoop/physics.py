@@ -21,6 +21,7 @@ only (capture is an exact distance test in the environment, not a contact).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -46,10 +47,10 @@ assert ffi.sizeof("cpPointQueryInfo") % 8 == 0 and ffi.offsetof("cpPointQueryInf
 class Contacts(NamedTuple):
     """What touched what during one step, per pursuer."""
 
-    obstacle: np.ndarray
-    """(N,) bool: the pursuer touched a wall or an obstacle."""
-    teammate: np.ndarray
-    """(N,) bool: the pursuer touched another pursuer."""
+    obstacle: Sequence[bool]
+    """One per pursuer: it touched a wall or an obstacle."""
+    teammate: Sequence[bool]
+    """One per pursuer: it touched another pursuer."""
 
 
 def _record_pursuer_obstacle(arbiter: pymunk.Arbiter, space: pymunk.Space, world: Physics) -> None:
@@ -142,14 +143,17 @@ class Physics:
         self.positions[robot] = position
         self._contact_normals[robot].clear()
 
-    def step(self, velocities: np.ndarray, dt_s: float) -> Contacts:
-        """Drive every robot at its velocity (N+1, 2) for dt_s; return the contacts seen."""
+    def step(self, velocities: Sequence, dt_s: float) -> Contacts:
+        """Drive every robot at its velocity for dt_s (N+1 (vx, vy) pairs: an array or a list);
+        return the contacts seen."""
         self._obstacle_contact = [False] * self.n_pursuers
         self._teammate_contact = [False] * self.n_pursuers
         # Bodies are read and written through chipmunk directly (as in nearest_obstacles): the
         # property wrappers cost more than the physics step itself at this size.
         set_velocity, get_position = lib.cpBodySetVelocity, lib.cpBodyGetPosition
-        for body, (vx, vy), normals in zip(self._cbodies, velocities.tolist(), self._contact_normals):
+        if isinstance(velocities, np.ndarray):
+            velocities = velocities.tolist()
+        for body, (vx, vy), normals in zip(self._cbodies, velocities, self._contact_normals):
             if normals:
                 for nx, ny in normals:
                     into = vx * nx + vy * ny
@@ -158,12 +162,15 @@ class Physics:
                         vy -= into * ny
                 normals.clear()
             set_velocity(body, (vx, vy))
+        # cpSpaceStep itself, not Space.step: the wrapper checks the bodies' masses (fixed here)
+        # and handles shapes added or removed during the step (none: the callbacks only record),
+        # and that costs as much as the step.
         h = dt_s / self.substeps
         for _ in range(self.substeps):
-            self.space.step(h)
+            lib.cpSpaceStep(self.space._space, h)
         positions = [get_position(b) for b in self._cbodies]
         self.positions = np.array([(p.x, p.y) for p in positions])
-        return Contacts(np.array(self._obstacle_contact), np.array(self._teammate_contact))
+        return Contacts(self._obstacle_contact, self._teammate_contact)
 
     def nearest_obstacles(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Nearest points of the exact wall and obstacle geometry to points (M, 2), and centre distances (M,)."""

@@ -10,6 +10,7 @@ for a handful of pursuers that costs a third of the same rules as a dozen numpy 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -66,20 +67,23 @@ def _score(capturing, old_heading, new_heading, obstacle_m, obstacle_contact, ma
 
 
 def step_reward(
-    active: np.ndarray,
-    captured: np.ndarray,
-    old_headings: np.ndarray,
-    new_headings: np.ndarray,
-    obstacle_distance_m: np.ndarray,
-    obstacle_contact: np.ndarray,
-    teammate_distance_m: np.ndarray,
-    teammate_contact: np.ndarray,
-    old_evader_distance_m: np.ndarray,
-    new_evader_distance_m: np.ndarray,
+    active: Sequence,
+    captured: Sequence,
+    old_headings: Sequence,
+    new_headings: Sequence,
+    obstacle_distance_m: Sequence,
+    obstacle_contact: Sequence,
+    teammate_distance_m: Sequence,
+    teammate_contact: Sequence,
+    old_evader_distance_m: Sequence,
+    new_evader_distance_m: Sequence,
     params: RewardParams,
     approach_gain_per_m: float = 0.0,
 ) -> StepReward:
     """The rewards of N pursuers for one step, from the state before and after it.
+
+    Each argument holds one value per pursuer (headings one (x, y) pair each): arrays, or the
+    plain lists the environment passes (which it does not convert, for speed).
 
     active: the pursuer had not captured before the step (a done pursuer gets nothing).
     captured: it captured in this step (it then gets the capture reward only).
@@ -90,9 +94,8 @@ def step_reward(
     rows = [
         _score(*row, params, approach_gain_per_m) if on else _IDLE
         for on, *row in zip(
-            active.tolist(), captured.tolist(), old_headings.tolist(), new_headings.tolist(), obstacle_distance_m.tolist(),
-            obstacle_contact.tolist(), teammate_distance_m.tolist(), teammate_contact.tolist(),
-            old_evader_distance_m.tolist(), new_evader_distance_m.tolist(),
+            active, captured, old_headings, new_headings, obstacle_distance_m, obstacle_contact,
+            teammate_distance_m, teammate_contact, old_evader_distance_m, new_evader_distance_m,
         )
     ]
     columns = np.array(rows, dtype=float).reshape(len(rows), len(TERMS) + 4).T

@@ -77,7 +77,7 @@ def test_placed_robot_is_seen_by_queries_at_once():
     w.reset(np.array([[1.0, 1.0], [2.0, 1.0]]), np.array([3.0, 4.5]))
     w.place(0, np.array([1.9, 1.0]))
     contacts = w.step(np.zeros((3, 2)), 0.1)
-    assert contacts.teammate.all()
+    assert all(contacts.teammate)
 
 
 def test_direct_query_equals_pymunks_public_query():
