@@ -13,8 +13,12 @@ multi-agent: one row per pursuer.
 action a selects the potential field's parameters ``eta = ETAS[a // 8]`` in {0, 0.15, 0.3}
 and ``lambda = LAMBDAS[a % 8]`` in {0.03, 0.1, 0.25, 0.5, 0.75, 1, 2, 3}; the field and the
 wall-following rule (``dacoop.forces``) turn them into a heading. With
-``action_space="heading"`` (the paper's D3QN baseline), action a is the heading
-``2 pi a / 24`` from +x, and the reward has the extra approach term.
+``action_space="heading"`` (the paper's D3QN baseline), action a turns the pursuer's heading
+by ``2 pi a / 24`` counter-clockwise (action 0 keeps it), and the reward has the extra
+approach term. The turn is relative because the observation is: it gives every bearing from
+the pursuer's own heading and nothing of that heading in the arena's frame, so a network
+that picked a heading in the arena's frame (as our first version did) could not know which
+one leads to the evader. The spec does not say which frame the 24 headings are in.
 
 **Observation** (float32, (N, 5 + 2 (N - 1))): see ``dacoop.observation``.
 
@@ -69,7 +73,8 @@ MODES = ("train", "eval")
 EVADER = "evader"
 _UP = 1j
 """Every robot starts facing +y (headings are complex x + iy inside a step)."""
-_HEADINGS = as_complex(heading_table()).tolist()
+_TURNS = as_complex(heading_table()).tolist()
+"""The heading action space's turns: action a rotates the heading by _TURNS[a]."""
 
 
 @dataclass(frozen=True)
@@ -192,7 +197,8 @@ class PursuitEnv:
             raise ValueError(f"actions must be in 0..{N_ACTIONS - 1}, got {listed}")
         if self.action_space == "heading":
             self._check_running()
-            hs = [_HEADINGS[a] for a in listed]
+            turned = [h * _TURNS[a] for h, a in zip(self._hs, listed)]
+            hs = [h / abs(h) for h in turned]  # (so that rounding never changes a heading's length)
             self._set_decisions([Decision(0j, 0j, 0j, h, h, False, False) for h in hs])
             return self._advance(hs, overrides)
         self._check_running()

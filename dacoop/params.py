@@ -32,7 +32,8 @@ def action_parameters(actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def heading_table(n: int = N_ACTIONS) -> np.ndarray:
-    """(n, 2) unit headings evenly spread from +x, counter-clockwise (the D3QN baseline)."""
+    """(n, 2) unit vectors evenly spread from +x, counter-clockwise: the D3QN baseline's turns
+    (in a pursuer's own frame, +x its current heading)."""
     angles = 2.0 * math.pi * np.arange(n) / n
     return np.stack([np.cos(angles), np.sin(angles)], axis=1)
 

@@ -151,7 +151,8 @@ class NumpyWeights:
 
 
 def action_table(action_space: str) -> tuple[tuple[float, float], ...]:
-    """This code's actions: (eta, lambda) pairs for "dacoop", unit (x, y) headings for "heading"."""
+    """This code's actions: (eta, lambda) pairs for "dacoop"; for "heading", the new heading
+    as a unit (x, y) in the pursuer's own frame (+x its current heading)."""
     if action_space == "dacoop":
         eta, lam = action_parameters(np.arange(N_ACTIONS))
         return tuple(zip(eta.tolist(), lam.tolist()))
@@ -170,7 +171,7 @@ class PolicyMetadata:
     action_space: str
     """"dacoop" (APF parameter pairs) or "heading" (the D3QN baseline)."""
     action_table: tuple[tuple[float, float], ...]
-    """Action index -> (eta, lambda) or unit heading (x, y)."""
+    """Action index -> (eta, lambda), or the new heading (x, y) in the pursuer's frame."""
     arena: str
     n_pursuers: int
     """Team size during training; the network itself takes any team size."""

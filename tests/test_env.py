@@ -123,16 +123,22 @@ def test_teammate_collision_in_eval():
     np.testing.assert_array_equal(out[4]["reward_terms"]["teammate"], [-20.0, -20.0])
 
 
-def test_heading_action_space_moves_along_the_table_and_rewards_approach():
+def test_heading_action_space_turns_from_the_heading_and_rewards_approach():
     env = PursuitEnv(make_arena(), n_pursuers=1, action_space="heading")
     env.reset(seed=0, options={"pursuers": [[1.8, 1.0]], "evader": [1.8, 4.0]})
-    # Action 6 of 24 is 90 degrees: straight up, toward the evader (held still).
-    _, rewards, _, _, info = env.step(np.array([6]), {"evader": STILL})
+    # Action 0 keeps the heading: straight up (+y, the start), toward the evader (held still).
+    _, rewards, _, _, info = env.step(np.array([0]), {"evader": STILL})
     np.testing.assert_allclose(env.snapshot().pursuer_positions[0], [1.8, 1.03], atol=1e-9)
     assert info["reward_terms"]["approach"][0] == pytest.approx(0.03 * 5.0)
     assert info["reward_terms"]["turn"][0] == 0.0
-    # Action 0 is +x: a 90-degree turn is penalised.
-    _, _, _, _, info = env.step(np.array([0]), {"evader": STILL})
+    # Action 2 turns 30 degrees to the left (no penalty), twice: 60 degrees from +y.
+    env.step(np.array([2]), {"evader": STILL})
+    _, _, _, _, info = env.step(np.array([2]), {"evader": STILL})
+    np.testing.assert_allclose(env.snapshot().pursuer_headings[0], [-np.sin(np.pi / 3), np.cos(np.pi / 3)], atol=1e-12)
+    assert info["reward_terms"]["turn"][0] == 0.0
+    # Action 18 (270 degrees) is a 90-degree turn to the right: penalised.
+    _, _, _, _, info = env.step(np.array([18]), {"evader": STILL})
+    np.testing.assert_allclose(env.snapshot().pursuer_headings[0], [np.cos(np.pi / 3), np.sin(np.pi / 3)], atol=1e-12)  # 150 - 90 degrees from +x
     assert info["reward_terms"]["turn"][0] == -5.0
 
 
