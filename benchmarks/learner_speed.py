@@ -10,7 +10,8 @@ all pursuers in one batched pass, and prints environment steps per second.
 
     python benchmarks/learner_speed.py [--updates 2000] [--threads 1] [--eval-steps 20000]
 
-The last line is `ms_per_update X`, X the fastest of 10 blocks of updates (the line before
+`matrix_products_us` times the update's matrix products alone: what no rewrite of the
+update on this CPU in float32 can go below. The last line is `ms_per_update X`, X the fastest of 10 blocks of updates (the line before
 it gives their mean).
 """
 
@@ -23,8 +24,8 @@ import numpy as np
 import torch
 
 from dacoop.learner import D3QNLearner
-from dacoop.observation import observation_size
-from dacoop.policy import Policy, PolicyMetadata
+from dacoop.observation import N_LOCAL, SLOT_SIZE, observation_size
+from dacoop.policy import HEAD_HIDDEN, HIDDEN, TEAMMATE_FEATURES, Policy, PolicyMetadata
 from dacoop.replay import PrioritizedReplay
 
 BATCH = 128
@@ -45,6 +46,35 @@ def full_replay(rng: np.random.Generator) -> PrioritizedReplay:
     # Spread-out priorities, as after some training, rather than all equal.
     replay.update_priorities(np.arange(CAPACITY), rng.exponential(size=CAPACITY))
     return replay
+
+
+def update_products() -> list[tuple[int, int, int]]:
+    """(m, k, n) of every matrix product in one update: the online network over s and s'
+    (2B rows), the target network over s' (B rows), and the backward pass over s (B rows)."""
+    slots = N_PURSUERS - 1
+    n_actions = 24
+
+    def forward(rows: int) -> list[tuple[int, int, int]]:
+        return [
+            (rows * slots, SLOT_SIZE, TEAMMATE_FEATURES), (rows, N_LOCAL + TEAMMATE_FEATURES, HIDDEN),
+            (rows, HIDDEN, 2 * HEAD_HIDDEN), (rows, HEAD_HIDDEN, n_actions), (rows, HEAD_HIDDEN, 1),
+        ]  # fmt: skip
+
+    backward = [
+        (n_actions, BATCH, HEAD_HIDDEN), (1, BATCH, HEAD_HIDDEN),  # output layers' weights
+        (BATCH, n_actions, HEAD_HIDDEN), (BATCH, 1, HEAD_HIDDEN),  # into the heads
+        (2 * HEAD_HIDDEN, BATCH, HIDDEN), (BATCH, 2 * HEAD_HIDDEN, HIDDEN),  # heads' first layer
+        (HIDDEN, BATCH, N_LOCAL + TEAMMATE_FEATURES), (BATCH, HIDDEN, TEAMMATE_FEATURES),  # trunk
+        (TEAMMATE_FEATURES, BATCH * slots, SLOT_SIZE),  # teammate layer
+    ]  # fmt: skip
+    return forward(2 * BATCH) + forward(BATCH) + backward
+
+
+def products_us() -> float:
+    """The update's matrix products alone, on random float32 matrices: a floor under any
+    update written for this network on this CPU."""
+    pairs = [(torch.randn(m, k), torch.randn(k, n)) for m, k, n in update_products()]
+    return microseconds(lambda: [torch.mm(a, b) for a, b in pairs], 500)
 
 
 def microseconds(fn, repeats: int) -> float:
@@ -100,6 +130,9 @@ def main() -> None:
     td, _ = learner.update(batch, weights)
     print(f"sample_us {microseconds(lambda: replay.sample(BATCH, 0.4, rng), 500):.1f}")
     print(f"learner_update_us {microseconds(lambda: learner.update(batch, weights), 200):.1f}")
+    flops = sum(2 * m * k * n for m, k, n in update_products())
+    floor = products_us()
+    print(f"matrix_products_us {floor:.1f}  ({flops / 1e6:.1f} MFLOP, {flops / floor / 1e3:.0f} GFLOP/s)")
     print(f"priority_update_us {microseconds(lambda: replay.update_priorities(indices, td), 500):.1f}")
 
     def one_update() -> None:
