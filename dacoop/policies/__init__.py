@@ -1,3 +1,3 @@
-"""Shipped policy checkpoints: ``dacoop.pt``, the DACOOP policy loaded by ``--policy default``
-(how it was trained and how well it does: docs/results.md). The D3QN baseline (``d3qn``)
-does not ship yet: its training run has not learned to avoid collisions (docs/results.md)."""
+"""Shipped policy checkpoints: ``dacoop.pt``, the DACOOP policy loaded by ``--policy default``,
+and ``d3qn.pt``, the paper's D3QN baseline (24 turns) loaded by ``--policy d3qn``. How each
+was trained and how well it does: docs/results.md."""
