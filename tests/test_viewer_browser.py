@@ -11,6 +11,7 @@ import io
 import json
 import math
 import shutil
+import threading
 import time
 from pathlib import Path
 
@@ -317,4 +318,63 @@ def test_live_view_draws_what_a_loop_publishes(page):
         other.wait_for_function("document.body.innerText.includes('training episode 1')", timeout=10_000)
         other.close()
     finally:
+        view.close()
+
+
+def test_operator_controls_stop_and_drive_robots_from_the_browser(page):
+    """The real-robot loop's e-stop and teleop, clicked and keyed in a browser: each reaches the
+    loop as the call it names (here recorded instead of a loop)."""
+    from dacoop.env import PursuitEnv
+    from dacoop.viewer.live import LiveView
+
+    calls, lock = [], threading.Lock()
+
+    def record(*call):
+        with lock:
+            calls.append(call)
+
+    def recorded(kind):
+        with lock:
+            return [c for c in calls if c[0] == kind]
+
+    view = LiveView(port=0)
+    other = None
+    try:
+        view.add_operator_controls(3, lambda: record("estop"), lambda agent, xy: record("teleop", agent, xy),
+                                   lambda agent: record("release", agent))
+        env = PursuitEnv("training", 3)
+        env.reset(seed=1)
+        view.publish(env.snapshot())  # every robot faces +y
+        other = page.context.browser.new_page(viewport={"width": WIDTH, "height": HEIGHT})
+        other.goto(view.url)
+        other.wait_for_function("!document.body.innerText.includes('Connecting...')", timeout=30_000)
+        assert recorded("teleop") == []  # nobody taken over: nothing is sent
+
+        click_button(other, "E-STOP all robots")
+        wait_until(lambda: recorded("estop"), what="the e-stop call")
+
+        other.get_by_label("Take over").click()
+        other.get_by_role("option", name="pursuer 1", exact=True).click()
+        wait_until(lambda: recorded("teleop"), what="teleop of pursuer 1")
+        agent, xy = recorded("teleop")[-1][1:]
+        assert agent == 1
+        np.testing.assert_allclose(xy, (0.0, 1.0), atol=1e-12)  # along its last published heading
+
+        other.mouse.click(5, HEIGHT - 5)  # on the scene: the hotkeys go to the page, not the dropdown
+        other.keyboard.press("l")  # turn right
+        turned = (math.cos(math.pi / 2 - TURN_STEP_RAD), math.sin(math.pi / 2 - TURN_STEP_RAD))
+        wait_until(lambda: np.allclose(recorded("teleop")[-1][2], turned, atol=1e-12), what="the turned heading")
+        other.keyboard.press("k")  # stop
+        wait_until(lambda: recorded("teleop")[-1][2] == (0.0, 0.0), what="the stop")
+
+        other.get_by_label("Take over").click()
+        other.get_by_role("option", name="nobody", exact=True).click()
+        wait_until(lambda: recorded("release"), what="the release")
+        assert recorded("release") == [("release", 1)]
+        sent = len(recorded("teleop"))
+        time.sleep(0.5)
+        assert len(recorded("teleop")) == sent  # released: nothing more is sent
+    finally:
+        if other is not None:
+            other.close()
         view.close()
