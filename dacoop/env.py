@@ -195,13 +195,12 @@ class PursuitEnv:
         listed = actions.tolist()  # (min and max of a short list: cheaper than numpy's)
         if min(listed) < 0 or max(listed) >= N_ACTIONS:
             raise ValueError(f"actions must be in 0..{N_ACTIONS - 1}, got {listed}")
+        self._check_running()
         if self.action_space == "heading":
-            self._check_running()
             turned = [h * _TURNS[a] for h, a in zip(self._hs, listed)]
             hs = [h / abs(h) for h in turned]  # (so that rounding never changes a heading's length)
             self._set_decisions([Decision(0j, 0j, 0j, h, h, False, False) for h in hs])
             return self._advance(hs, overrides)
-        self._check_running()
         etas, lams = zip(*(ACTION_TABLE[a] for a in listed))
         return self._follow_field(etas, lams, overrides)
 
