@@ -169,7 +169,7 @@ def report(args: argparse.Namespace) -> int:
     for label, run in runs.items():
         config = json.loads((run / "config.json").read_text())
         lines += [f"### {label}: `{run}`", "", f"recipe `{config['recipe']['name']}`, seed {config['seed']}, "
-                  f"arena {config['arena']}, {config['n_pursuers']} pursuers", "",
+                  f"arena {config['arena']}, {config['n_pursuers']} pursuers, {config['action_space']} actions", "",
                   "| episode | success | collision | time-out | wall time (s) |", "|---|---|---|---|---|"]
         for r in checkpoint_evals(run):
             e = r["eval"]

@@ -17,7 +17,7 @@ def test_report_writes_tables_and_figures_from_real_files(tmp_path):
     run.mkdir()
     evals.mkdir()
     (run / "config.json").write_text(json.dumps({"recipe": {"name": "fast"}, "seed": 0, "arena": "training",
-                                                  "n_pursuers": 3}))
+                                                  "n_pursuers": 3, "action_space": "heading"}))
     lines = [{"episode": 1, "outcome": "success", "steps": 300},
              {"checkpoint": "ep000500.pt", "episode": 500, "wall_s": 100.0,
               "eval": {"success": 0.25, "collision": 0.5, "timeout": 0.25}}]
@@ -40,6 +40,7 @@ def test_report_writes_tables_and_figures_from_real_files(tmp_path):
     assert "| DACOOP | 75.0 % (30.1-95.4) | 94 % | not run | 58 % |" in text
     assert "| modified APF | 50.0 % (9.5-90.5) | 14.6 % |" in text
     assert "| 500 | 25 % | 50 % | 25 % | 100 |" in text
+    assert "recipe `fast`, seed 0, arena training, 3 pursuers, heading actions" in text
     assert "| n_step_1 | n_step 1 | 25.0 % | - | 10 | 6 |" in text
     assert text.rstrip().endswith("## Notes by hand")
     for figure in ("learning-curve.png", "pursuers.png", "arenas.png", "ablation.png"):
