@@ -25,6 +25,7 @@ import torch
 
 from dacoop.learner import D3QNLearner
 from dacoop.observation import N_LOCAL, SLOT_SIZE, observation_size
+from dacoop.params import N_ACTIONS
 from dacoop.policy import HEAD_HIDDEN, HIDDEN, TEAMMATE_FEATURES, Policy, PolicyMetadata
 from dacoop.replay import PrioritizedReplay
 
@@ -52,7 +53,7 @@ def update_products() -> list[tuple[int, int, int]]:
     """(m, k, n) of every matrix product in one update: the online network over s and s'
     (2B rows), the target network over s' (B rows), and the backward pass over s (B rows)."""
     slots = N_PURSUERS - 1
-    n_actions = 24
+    n_actions = N_ACTIONS
 
     def forward(rows: int) -> list[tuple[int, int, int]]:
         return [

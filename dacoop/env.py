@@ -58,11 +58,11 @@ from dacoop.geometry import as_complex, as_planar, normalize
 from dacoop.observation import observation_size, observe_complex
 from dacoop.params import (
     ACTION_TABLE,
-    N_ACTIONS,
     ApfParams,
     EvaderParams,
     RewardParams,
     WorldParams,
+    check_actions,
     heading_table,
 )
 from dacoop.physics import Physics
@@ -192,9 +192,8 @@ class PursuitEnv:
         actions = np.asarray(actions)
         if actions.shape != (self.n,) or actions.dtype.kind not in "iu":
             raise ValueError(f"actions must be {self.n} integers, got {actions!r}")
-        listed = actions.tolist()  # (min and max of a short list: cheaper than numpy's)
-        if min(listed) < 0 or max(listed) >= N_ACTIONS:
-            raise ValueError(f"actions must be in 0..{N_ACTIONS - 1}, got {listed}")
+        listed = actions.tolist()
+        check_actions(listed)
         self._check_running()
         if self.action_space == "heading":
             turned = [h * _TURNS[a] for h, a in zip(self._hs, listed)]

@@ -22,12 +22,17 @@ ACTION_TABLE = tuple((eta, lam) for eta in ETAS for lam in LAMBDAS)
 _ETA_OF_ACTION, _LAMBDA_OF_ACTION = np.array(ACTION_TABLE).T
 
 
+def check_actions(listed: list[int]) -> None:
+    """ValueError unless every action index is in 0..N_ACTIONS - 1 (both action spaces have 24)."""
+    # (min and max of a short list: cheaper than numpy's)
+    if listed and (min(listed) < 0 or max(listed) >= N_ACTIONS):
+        raise ValueError(f"actions must be in 0..{N_ACTIONS - 1}, got {listed}")
+
+
 def action_parameters(actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(eta, lambda) arrays for DACOOP action indices 0..23."""
     actions = np.asarray(actions, dtype=np.int64)
-    listed = actions.ravel().tolist()  # (min and max of a short list: cheaper than numpy's)
-    if listed and (min(listed) < 0 or max(listed) >= N_ACTIONS):
-        raise ValueError(f"actions must be in 0..{N_ACTIONS - 1}, got {actions.tolist()}")
+    check_actions(actions.ravel().tolist())
     return _ETA_OF_ACTION[actions], _LAMBDA_OF_ACTION[actions]
 
 

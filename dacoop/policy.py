@@ -33,7 +33,7 @@ from torch import nn
 
 from dacoop import __version__
 from dacoop.observation import LAYOUT_VERSION, N_LOCAL, SLOT_SIZE
-from dacoop.params import N_ACTIONS, action_parameters, heading_table
+from dacoop.params import ACTION_TABLE, N_ACTIONS, heading_table
 from dacoop.replay import atomic_file
 
 TEAMMATE_FEATURES = 128
@@ -154,8 +154,7 @@ def action_table(action_space: str) -> tuple[tuple[float, float], ...]:
     """This code's actions: (eta, lambda) pairs for "dacoop"; for "heading", the new heading
     as a unit (x, y) in the pursuer's own frame (+x its current heading)."""
     if action_space == "dacoop":
-        eta, lam = action_parameters(np.arange(N_ACTIONS))
-        return tuple(zip(eta.tolist(), lam.tolist()))
+        return ACTION_TABLE
     if action_space == "heading":
         return tuple((x, y) for x, y in heading_table(N_ACTIONS).tolist())
     raise ValueError(f"action space must be one of {ACTION_SPACES}, got {action_space!r}")
