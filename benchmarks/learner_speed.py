@@ -8,7 +8,10 @@ pass for the 3 pursuers, through torch and through the numpy copy of the weights
 It also plays evaluation episodes (training arena, 3 pursuers) with the network acting for
 all pursuers in one batched pass, and prints environment steps per second.
 
-    python benchmarks/learner_speed.py [--updates 2000] [--threads 1] [--eval-steps 20000]
+    python benchmarks/learner_speed.py [--updates 2000] [--threads 1] [--eval-steps 20000] [--no-compile]
+
+The learner is compiled, as `dacoop train` compiles it, unless --no-compile; the line
+`compile_s` gives the time its first update took to compile.
 
 `matrix_products_us` times the update's matrix products alone: what no rewrite of the
 update on this CPU in float32 can go below. The last line is `ms_per_update X`, X the fastest of 10 blocks of updates (the line before
@@ -112,13 +115,15 @@ def main() -> None:
     parser.add_argument("--updates", type=int, default=2000, help="timed updates")
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     parser.add_argument("--eval-steps", type=int, default=20000, help="evaluation steps with the network acting")
+    parser.add_argument("--no-compile", action="store_true", help="time the uncompiled learner")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    torch.set_flush_denormal(True)  # as training does
     torch.manual_seed(0)
     rng = np.random.default_rng(0)
 
     replay = full_replay(rng)
-    learner = D3QNLearner()
+    learner = D3QNLearner(compile=not args.no_compile)
     obs3 = replay.obs[:N_PURSUERS].copy()
     metadata = PolicyMetadata.create("dacoop", "bench", N_PURSUERS, "bench", 0)
     for backend in ("torch", "numpy"):
@@ -128,7 +133,10 @@ def main() -> None:
     print(f"eval_steps_per_s {eval_steps_per_s(Policy(learner.online, metadata), args.eval_steps):.0f}")
 
     indices, batch, weights = replay.sample(BATCH, 0.4, rng)
+    start = time.perf_counter()
     td, _ = learner.update(batch, weights)
+    if not args.no_compile:
+        print(f"compile_s {time.perf_counter() - start:.1f}")
     print(f"sample_us {microseconds(lambda: replay.sample(BATCH, 0.4, rng), 500):.1f}")
     print(f"learner_update_us {microseconds(lambda: learner.update(batch, weights), 200):.1f}")
     flops = sum(2 * m * k * n for m, k, n in update_products())

@@ -52,7 +52,7 @@ def _train(args: argparse.Namespace) -> int:
     from dacoop.viewer.cli import live_view_from_args
 
     view = live_view_from_args(args)
-    run = train(config, resume=bool(args.resume), progress=not args.quiet, view=view)
+    run = train(config, resume=bool(args.resume), progress=not args.quiet, view=view, compile=not args.no_compile)
     print(f"run finished: {run}")
     return 0
 
@@ -100,6 +100,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--seed", type=int, default=0)
     add_view_arguments(tr)
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
+    tr.add_argument("--no-compile", action="store_true",
+                    help="do not torch.compile the learner's update (which needs a C++ compiler)")
     tr.set_defaults(run=_train)
 
     add_report_parser(sub)

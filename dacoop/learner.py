@@ -9,19 +9,20 @@ Adam, and a target network copied every target_every updates.
 Speed. A batch of 128 is small enough that per-call overhead, not arithmetic, dominates
 a CPU update, so the update is written out by hand rather than through autograd: each
 network's parameters live in one flat buffer (the QNetwork modules' parameters are views
-of it), the gradient of this one loss is computed layer by layer into a flat gradient
-buffer, and Adam is five tensor operations on the flat buffers. The online network runs
-on s and s' in one pass, as only the s rows are differentiated. tests/test_learner.py
-checks the gradient against autograd through QNetwork.forward, the definition, and the
-Adam step against torch.optim.Adam.
+of it), the gradient of this one loss is computed layer by layer into one flat gradient,
+and Adam is one fused kernel on the flat buffers. The online network runs on s and s' in
+one pass, as only the s rows are differentiated. The gradient is a pure function of
+tensors, so D3QNLearner(compile=True) can hand it to torch.compile whole.
+tests/test_learner.py checks the gradient against autograd through QNetwork.forward, the
+definition, and the Adam step against torch.optim.Adam.
 
-Call torch.set_num_threads(1) before training on a CPU: more threads only slow batches
-this small, and on a busy machine a thread waiting for a core stalls every operation.
+Before training on a CPU call torch.set_num_threads(1), as more threads only slow
+batches this small, and torch.set_flush_denormal(True) (see _Adam).
 """
 
 from __future__ import annotations
 
-import math
+import warnings
 from dataclasses import dataclass
 from typing import Any
 
@@ -140,64 +141,92 @@ def _forward(p: _Layers, obs: torch.Tensor) -> tuple[torch.Tensor, _Activations]
     return dueling_combine(value, advantage), _Activations(slots, teammate, trunk_in, trunk, head)
 
 
+def _relu_backward(d_out: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
+    """d loss / d (the ReLU's input), from its output: d_out where out > 0, else 0."""
+    return torch.ops.aten.threshold_backward(d_out, out, 0.0)
+
+
 def _backward(
-    p: _Layers, grad: _Layers, act: _Activations, n: int, d_advantage: torch.Tensor, d_value: torch.Tensor
-) -> None:
-    """Write d loss / d parameters into grad, given d loss / d (advantage, value) for the
-    first n rows of the forward pass behind act."""
+    p: _Layers, act: _Activations, n: int, d_advantage: torch.Tensor, d_value: torch.Tensor
+) -> torch.Tensor:
+    """d loss / d parameters as one flat buffer, given d loss / d (advantage, value) for
+    the first n rows of the forward pass behind act."""
     head, trunk, trunk_in = act.head[:n], act.trunk[:n], act.trunk_in[:n]
-    torch.mm(d_advantage.t(), head[:, :HEAD_HIDDEN], out=grad.advantage_w)
-    torch.sum(d_advantage, dim=0, out=grad.advantage_b)
-    torch.mm(d_value.t(), head[:, HEAD_HIDDEN:], out=grad.value_w)
-    torch.sum(d_value, dim=0, out=grad.value_b)
-    d_head = torch.cat([d_advantage @ p.advantage_w, d_value @ p.value_w], dim=1)
-    d_head.mul_(torch.sign(head))  # ReLU's slope, from its output h >= 0, is sign(h)
-    torch.mm(d_head.t(), trunk, out=grad.head_w)
-    torch.sum(d_head, dim=0, out=grad.head_b)
-    d_trunk = d_head @ p.head_w
-    d_trunk.mul_(torch.sign(trunk))
-    torch.mm(d_trunk.t(), trunk_in, out=grad.trunk_w)
-    torch.sum(d_trunk, dim=0, out=grad.trunk_b)
+    d_head = _relu_backward(torch.cat([d_advantage @ p.advantage_w, d_value @ p.value_w], dim=1), head)
+    d_trunk = _relu_backward(d_head @ p.head_w, trunk)
     k = len(act.slots) // len(act.trunk)
-    if k == 0:
-        grad.teammate_w.zero_()
-        grad.teammate_b.zero_()
-        return
-    # The mean spreads each feature's gradient equally over the k slots.
-    d_features = (d_trunk @ p.trunk_w[:, N_LOCAL:]).mul_(1.0 / k)
-    teammate = act.teammate[: n * k].view(n, k, -1)
-    d_teammate = (d_features.unsqueeze(1) * torch.sign(teammate)).view(n * k, -1)
-    torch.mm(d_teammate.t(), act.slots[: n * k], out=grad.teammate_w)
-    torch.sum(d_teammate, dim=0, out=grad.teammate_b)
+    if k:
+        # The mean spreads each feature's gradient equally over the k slots.
+        d_features = (d_trunk @ p.trunk_w[:, N_LOCAL:]).mul_(1.0 / k)
+        teammate = act.teammate[: n * k]
+        d_teammate = _relu_backward(d_features.repeat_interleave(k, dim=0), teammate)
+        teammate_w, teammate_b = d_teammate.t() @ act.slots[: n * k], d_teammate.sum(dim=0)
+    else:
+        teammate_w, teammate_b = torch.zeros_like(p.teammate_w), torch.zeros_like(p.teammate_b)
+    grads = (
+        teammate_w, teammate_b, d_trunk.t() @ trunk_in, d_trunk.sum(dim=0),
+        d_head.t() @ trunk, d_head.sum(dim=0),
+        d_advantage.t() @ head[:, :HEAD_HIDDEN], d_advantage.sum(dim=0),
+        d_value.t() @ head[:, HEAD_HIDDEN:], d_value.sum(dim=0),
+    )  # fmt: skip
+    return torch.cat([g.reshape(-1) for g in grads])
+
+
+def _td_and_gradient(
+    p: _Layers,
+    target: _Layers,
+    centred_onehot: torch.Tensor,
+    obs: torch.Tensor,
+    next_obs: torch.Tensor,
+    actions: torch.Tensor,
+    rewards: torch.Tensor,
+    dones: torch.Tensor,
+    weights: torch.Tensor,
+    discount: float,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """TD errors (B,), loss and d loss / d parameters (flat) of one batch: a pure function
+    of tensors, so that torch.compile can fuse it whole."""
+    n = len(obs)
+    # One online pass over s and s': only the s rows are differentiated below.
+    q_online, act = _forward(p, torch.cat([obs, next_obs]))
+    next_q_target, _ = _forward(target, next_obs)
+    y = double_dqn_target(rewards, dones, q_online[n:], next_q_target, discount)
+    td = q_online[:n].gather(1, actions.unsqueeze(1)).squeeze(1) - y
+    loss = torch.dot(weights, td.square()) / n
+    # d loss / d Q(s_i, a_i) = 2 w_i td_i / n; the target is held fixed.
+    d_q = (2.0 / n) * weights * td
+    d_advantage = centred_onehot.index_select(0, actions) * d_q.unsqueeze(1)
+    return td, loss, _backward(p, act, n, d_advantage, d_q.unsqueeze(1))
 
 
 class _Adam:
-    """Adam on one flat buffer, step for step what torch.optim.Adam (defaults) computes.
+    """Adam on one flat buffer, step for step what torch.optim.Adam (defaults) computes,
+    through the one-kernel update that torch.optim.Adam(fused=True) calls, without its
+    per-step bookkeeping (which costs more than the kernel on a buffer this small).
 
-    The second moment is kept at least SQ_FLOOR: sqrt of zero or of a denormal runs some
-    20 times slower than of a normal number on x86, and a parameter whose gradient stays
-    zero (a dead ReLU unit) would otherwise decay there. sqrt(SQ_FLOOR) is 1e-15, far
-    below eps, so the step is unchanged at float32 precision.
+    A parameter whose gradient stays zero (a dead ReLU unit) sees its moments decay into
+    denormal numbers, which x86 handles some 20 times slower than normal ones: training
+    calls torch.set_flush_denormal(True), which rounds them to zero.
     """
-
-    SQ_FLOOR = 1e-30
 
     def __init__(self, flat: torch.Tensor, lr: float):
         self.flat = flat
         self.lr = lr
         self.exp_avg = torch.zeros_like(flat)
         self.exp_avg_sq = torch.zeros_like(flat)
-        self.steps = 0
+        self._steps = torch.zeros((), dtype=torch.float32)
+
+    @property
+    def steps(self) -> int:
+        return int(self._steps)
 
     def step(self, grad: torch.Tensor) -> None:
         beta1, beta2 = ADAM_BETAS
-        self.steps += 1
-        self.exp_avg.lerp_(grad, 1.0 - beta1)
-        self.exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1.0 - beta2).clamp_min_(self.SQ_FLOOR)
-        bias_correction1 = 1.0 - beta1**self.steps
-        bias_correction2_sqrt = math.sqrt(1.0 - beta2**self.steps)
-        denom = self.exp_avg_sq.sqrt().div_(bias_correction2_sqrt).add_(ADAM_EPS)
-        self.flat.addcdiv_(self.exp_avg, denom, value=-self.lr / bias_correction1)
+        self._steps += 1
+        torch._fused_adam_(
+            [self.flat], [grad], [self.exp_avg], [self.exp_avg_sq], [], [self._steps],
+            lr=self.lr, beta1=beta1, beta2=beta2, weight_decay=0.0, eps=ADAM_EPS, amsgrad=False, maximize=False,
+        )  # fmt: skip
 
     def state_dict(self) -> dict[str, Any]:
         return {"exp_avg": self.exp_avg.clone(), "exp_avg_sq": self.exp_avg_sq.clone(), "steps": self.steps}
@@ -205,7 +234,7 @@ class _Adam:
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.exp_avg.copy_(state["exp_avg"])
         self.exp_avg_sq.copy_(state["exp_avg_sq"])
-        self.steps = int(state["steps"])
+        self._steps.fill_(int(state["steps"]))
 
 
 class D3QNLearner:
@@ -217,6 +246,11 @@ class D3QNLearner:
 
     With n_step > 1 the batch's rewards must be discounted n-step returns and its next_obs
     the observation n steps later; the bootstrap is then discounted by gamma ** n_step.
+
+    compile=True runs each batch's gradient through torch.compile, which fuses its small
+    element-wise operations into a few C++ loops: about 10 s at the first update, which
+    needs a C++ compiler, then about 1.4 times faster. If compiling fails, the learner
+    warns and goes on uncompiled, with the same results.
     """
 
     def __init__(
@@ -227,6 +261,7 @@ class D3QNLearner:
         target_every: int = 200,
         n_step: int = 1,
         device: str | torch.device = "cpu",
+        compile: bool = False,
     ):
         if target_every < 1 or n_step < 1:
             raise ValueError(f"target_every and n_step must be >= 1, got {target_every}, {n_step}")
@@ -241,7 +276,13 @@ class D3QNLearner:
         self._target_flat, self._target_layers = _flatten(self.target)
         self._target_flat.copy_(self._flat)
         self._grad = torch.zeros_like(self._flat)
-        self._grad_layers, self._grad_views = _Layers.of(self._grad, self.online)
+        self._gradient = _td_and_gradient
+        if compile:
+            self._gradient = torch.compile(
+                _td_and_gradient, dynamic=False, fullgraph=True, options={"cpp_wrapper": True}
+            )
+        self._compiling = compile
+        """True until the compiled gradient has run once."""
         self._adam = _Adam(self._flat, lr)
         n_actions = self.online.n_actions
         # d Q_a / d A_j = [a == j] - 1 / n_actions (the dueling mean), one row per action a.
@@ -260,28 +301,29 @@ class D3QNLearner:
     @torch.no_grad()
     def compute_gradients(self, batch: Batch, weights: np.ndarray) -> tuple[np.ndarray, float]:
         """TD errors (B,) float32 and loss of a batch; leaves d loss / d parameters in gradients()."""
-        obs = self._tensor(batch.obs, np.float32)
-        next_obs = self._tensor(batch.next_obs, np.float32)
-        actions = self._tensor(batch.actions, np.int64)
-        rewards = self._tensor(batch.rewards, np.float32)
-        dones = self._tensor(batch.dones, np.float32)
-        w = self._tensor(weights, np.float32)
-        n = len(obs)
-        # One online pass over s and s': only the s rows are differentiated below.
-        q_online, act = _forward(self._layers, torch.cat([obs, next_obs]))
-        next_q_target, _ = _forward(self._target_layers, next_obs)
-        target = double_dqn_target(rewards, dones, q_online[n:], next_q_target, self.discount)
-        td = q_online[:n].gather(1, actions.unsqueeze(1)).squeeze(1) - target
-        loss = torch.dot(w, td.square()) / n
-        # d loss / d Q(s_i, a_i) = 2 w_i td_i / n; the target is held fixed.
-        d_q = (2.0 / n) * w * td
-        d_advantage = self._centred_onehot.index_select(0, actions).mul_(d_q.unsqueeze(1))
-        _backward(self._layers, self._grad_layers, act, n, d_advantage, d_q.unsqueeze(1))
+        args = (
+            self._layers, self._target_layers, self._centred_onehot,
+            self._tensor(batch.obs, np.float32), self._tensor(batch.next_obs, np.float32),
+            self._tensor(batch.actions, np.int64), self._tensor(batch.rewards, np.float32),
+            self._tensor(batch.dones, np.float32), self._tensor(weights, np.float32), self.discount,
+        )  # fmt: skip
+        try:
+            td, loss, self._grad = self._gradient(*args)
+        except Exception as error:  # compiling failed: no C++ compiler, or a torch.compile limit
+            if not self._compiling:
+                raise
+            while error.__cause__ is not None:  # torch wraps the compiler's own error
+                error = error.__cause__
+            reason = (str(error).strip().splitlines() or [""])[0]
+            warnings.warn(f"torch.compile failed ({type(error).__name__}: {reason}); the learner runs uncompiled")
+            self._gradient = _td_and_gradient
+            td, loss, self._grad = self._gradient(*args)
+        self._compiling = False
         return td.cpu().numpy(), float(loss)
 
     def gradients(self) -> dict[str, torch.Tensor]:
         """The last compute_gradients' result, by parameter name (views, not copies)."""
-        return dict(self._grad_views)
+        return _Layers.of(self._grad, self.online)[1]
 
     def update(self, batch: Batch, weights: np.ndarray) -> tuple[np.ndarray, float]:
         """One Adam step on a batch; returns (TD errors (B,) float32, loss before the step)."""

@@ -218,16 +218,19 @@ def _save_state(run: Path, state: _State, learner: D3QNLearner, replay: Prioriti
 
 
 def train(config: TrainConfig, resume: bool = False, progress: bool = True, view=None,
-          stop_after_episodes: int | None = None) -> Path:
+          stop_after_episodes: int | None = None, compile: bool = True) -> Path:
     """Run (or resume) a training run; returns its folder.
 
     view: an optional live viewer (dacoop.viewer.LiveView) that follows environment 0.
     stop_after_episodes: stop cleanly once this many episodes are done (for tests).
+    compile: run the learner's gradient through torch.compile (D3QNLearner); it changes
+    the speed, not the results beyond float rounding.
     """
     recipe = config.recipe
     run = Path(config.out)
     torch.manual_seed(config.seed)
     torch.set_num_threads(1)
+    torch.set_flush_denormal(True)
     changes: dict = {}
     if resume:
         saved = TrainConfig.from_dict(json.loads((run / "config.json").read_text()))
@@ -244,7 +247,7 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
             for _ in range(recipe.n_envs)]
     n = envs[0].n
     learner = D3QNLearner(QNetwork(), lr=recipe.lr, gamma=recipe.gamma, target_every=recipe.target_every,
-                          n_step=recipe.n_step)
+                          n_step=recipe.n_step, compile=compile)
     replay = PrioritizedReplay(envs[0].observation_size, recipe.replay_capacity, alpha=recipe.alpha)
     state = _State(config.seed)
     if resume and (run / "state" / "loop.json").exists():

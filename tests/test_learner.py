@@ -4,6 +4,8 @@ torch autograd and torch.optim.Adam, the target-network schedule, resuming, and 
 from __future__ import annotations
 
 import copy
+import shutil
+import warnings
 
 import numpy as np
 import pytest
@@ -173,3 +175,48 @@ def test_a_policy_on_the_online_network_sees_the_updates_after_refresh():
 def test_rejects_a_network_it_cannot_differentiate():
     with pytest.raises(TypeError, match="network must be a QNetwork"):
         D3QNLearner(torch.nn.Linear(9, 24))
+
+
+def _has_cxx_compiler() -> bool:
+    return any(shutil.which(c) for c in ("g++", "clang++", "c++"))
+
+
+def _twin_learners(**settings) -> tuple[D3QNLearner, D3QNLearner]:
+    torch.manual_seed(7)
+    net = QNetwork()
+    return D3QNLearner(copy.deepcopy(net), **settings), D3QNLearner(net, compile=True, **settings)
+
+
+@pytest.mark.skipif(not _has_cxx_compiler(), reason="torch.compile needs a C++ compiler, and none is installed")
+def test_the_compiled_update_follows_the_uncompiled_one():
+    eager, compiled = _twin_learners(target_every=3)
+    rng = np.random.default_rng(7)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("error", "torch.compile failed")  # a failed compile would only warn
+        for _ in range(6):  # crosses two target copies; Adam's step count changes every time
+            batch, weights = random_batch(rng, n=128)
+            (td_e, loss_e), (td_c, loss_c) = eager.update(batch, weights), compiled.update(batch, weights)
+            np.testing.assert_allclose(td_c, td_e, atol=1e-5)
+            assert loss_c == pytest.approx(loss_e, rel=1e-5)
+    for name, g in eager.gradients().items():
+        torch.testing.assert_close(compiled.gradients()[name], g, atol=1e-6, rtol=1e-4, msg=name)
+    for (name, a), b in zip(eager.online.named_parameters(), compiled.online.parameters()):
+        torch.testing.assert_close(b, a, atol=1e-6, rtol=1e-5, msg=name)
+
+
+def test_a_failed_compile_warns_and_the_learner_goes_on_uncompiled(monkeypatch):
+    def no_compiler(fn, **options):
+        def compiled(*args):
+            raise RuntimeError("no C++ compiler found\nmore detail")
+        return compiled
+
+    monkeypatch.setattr(torch, "compile", no_compiler)
+    eager, fallback = _twin_learners()
+    batch, weights = random_batch(np.random.default_rng(8))
+    with pytest.warns(UserWarning, match=r"torch.compile failed \(RuntimeError: no C\+\+ compiler found\)"):
+        td_f, _ = fallback.update(batch, weights)
+    td_e, _ = eager.update(batch, weights)
+    np.testing.assert_array_equal(td_f, td_e)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("error", "torch.compile failed")  # only the first update warns
+        fallback.update(batch, weights)

@@ -49,7 +49,7 @@ def _weights(path: Path) -> dict:
 
 @pytest.mark.slow
 def test_kill_and_resume_equals_an_uninterrupted_run(tmp_path):
-    straight = train(_config(tmp_path / "a"), progress=False)
+    straight = train(_config(tmp_path / "a"), progress=False)  # compiled, as users train
     killed = tmp_path / "b"
     code = (f"from dacoop.train import TrainConfig, train; import json; "
             f"train(TrainConfig.from_dict(json.loads({json.dumps(json.dumps(_config(killed).to_dict()))})), progress=False)")
@@ -75,11 +75,11 @@ def test_kill_and_resume_equals_an_uninterrupted_run(tmp_path):
 
 def test_resume_refuses_a_different_configuration(tmp_path):
     config = _config(tmp_path / "run")
-    train(dataclasses.replace(config, recipe=dataclasses.replace(TINY, episodes=2)), progress=False)
+    train(dataclasses.replace(config, recipe=dataclasses.replace(TINY, episodes=2)), progress=False, compile=False)
     with pytest.raises(ValueError, match="already holds a run"):
-        train(config, progress=False)
+        train(config, progress=False, compile=False)
     with pytest.raises(ValueError, match="own configuration"):
-        train(dataclasses.replace(config, seed=1), resume=True, progress=False)
+        train(dataclasses.replace(config, seed=1), resume=True, progress=False, compile=False)
 
 
 @pytest.mark.slow
@@ -96,7 +96,7 @@ def test_a_short_run_on_a_small_arena_beats_random_actions(tmp_path):
                                  learning_starts=2000, epsilon_decay_episodes=100)
     config = TrainConfig(out=str(tmp_path / "run"), arena=str(arena_file), n_pursuers=2, recipe=recipe,
                          checkpoint_every=1000, state_every=40, eval_episodes=0)
-    run = train(config, progress=False)
+    run = train(config, progress=False, compile=False)
 
     from dacoop import PursuitEnv
 
@@ -124,16 +124,16 @@ def test_a_short_run_on_a_small_arena_beats_random_actions(tmp_path):
 
 def test_a_resumed_run_may_train_longer_with_more_updates_but_change_nothing_else(tmp_path):
     config = _config(tmp_path / "run")
-    train(dataclasses.replace(config, recipe=dataclasses.replace(TINY, episodes=2)), progress=False)
+    train(dataclasses.replace(config, recipe=dataclasses.replace(TINY, episodes=2)), progress=False, compile=False)
     longer = dataclasses.replace(config, recipe=dataclasses.replace(TINY, episodes=4, updates_per_step=2.0))
-    train(longer, resume=True, progress=False)
+    train(longer, resume=True, progress=False, compile=False)
     assert json.loads((tmp_path / "run" / "state" / "loop.json").read_text())["episodes"] == 4
     assert TrainConfig.from_dict(json.loads((tmp_path / "run" / "config.json").read_text())) == longer
     lines = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     assert {"changed": {"episodes": [2, 4], "updates_per_step": [0.5, 2.0]}, "episode": 2} in lines
     with pytest.raises(ValueError, match="only episodes, updates_per_step of its recipe, not lr"):
         train(dataclasses.replace(longer, recipe=dataclasses.replace(longer.recipe, lr=1e-3)), resume=True,
-              progress=False)
+              progress=False, compile=False)
 
 
 def test_tensorboard_scalars_follow_the_metrics_when_installed(tmp_path):
@@ -141,7 +141,7 @@ def test_tensorboard_scalars_follow_the_metrics_when_installed(tmp_path):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     run = train(dataclasses.replace(_config(tmp_path / "run"), recipe=dataclasses.replace(TINY, episodes=4)),
-                progress=False)
+                progress=False, compile=False)
     board = EventAccumulator(str(run / "tensorboard"))
     board.Reload()
     lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
