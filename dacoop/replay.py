@@ -152,11 +152,13 @@ class PrioritizedReplay:
         self.capacity = capacity
         self.alpha = alpha
         self.priority_offset = priority_offset
-        self.obs = np.zeros((capacity, obs_size), dtype=np.float32)
-        self.next_obs = np.zeros((capacity, obs_size), dtype=np.float32)
-        self.actions = np.zeros(capacity, dtype=np.int64)
-        self.rewards = np.zeros(capacity, dtype=np.float32)
-        self.dones = np.zeros(capacity, dtype=np.float32)
+        # One row per transition, so that a sample gathers each transition's numbers in one
+        # read (one or two cache lines, where five arrays cost five); the fields are views.
+        # An action index is exact in float32 (below 2 ** 24).
+        d = obs_size
+        self._rows = np.zeros((capacity, 2 * d + 3), dtype=np.float32)
+        self.obs, self.next_obs = self._rows[:, :d], self._rows[:, d : 2 * d]
+        self.actions, self.rewards, self.dones = self._rows[:, 2 * d], self._rows[:, 2 * d + 1], self._rows[:, 2 * d + 2]
         self.tree = SumTree(capacity)
         self.max_priority = 1.0
         self.position = 0
@@ -215,13 +217,9 @@ class PrioritizedReplay:
         probabilities = self.tree.leaves[indices] / self.tree.total
         weights = (self.size * probabilities) ** -beta
         weights = (weights / weights.max()).astype(np.float32)
-        batch = Batch(
-            self.obs[indices],
-            self.actions[indices],
-            self.rewards[indices],
-            self.next_obs[indices],
-            self.dones[indices],
-        )
+        rows = self._rows[indices]
+        d = self.obs_size
+        batch = Batch(rows[:, :d], rows[:, 2 * d].astype(np.int64), rows[:, 2 * d + 1], rows[:, d : 2 * d], rows[:, 2 * d + 2])
         return indices, batch, weights
 
     def update_priorities(self, indices: np.ndarray, td_errors: np.ndarray) -> None:
@@ -250,7 +248,7 @@ class PrioritizedReplay:
                 max_priority=self.max_priority,
                 position=self.position,
                 obs=self.obs[:n],
-                actions=self.actions[:n],
+                actions=self.actions[:n].astype(np.int64),
                 rewards=self.rewards[:n],
                 next_obs=self.next_obs[:n],
                 dones=self.dones[:n],
