@@ -268,14 +268,16 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
     def learn(count: int) -> None:
         nonlocal loss
         beta = linear(recipe.beta_start, recipe.beta_end, state.episodes / recipe.episodes)
+        refreshes = learner.updates // ACT_REFRESH_UPDATES
         for _ in range(count):
             indices, batch, weights = replay.sample(recipe.batch_size, beta, state.rng)
             td, loss = learner.update(batch, weights)
             replay.update_priorities(indices, td)
-            # The acting copy of the weights lags by up to ACT_REFRESH_UPDATES: copying them
-            # costs more than an update.
-            if learner.updates % ACT_REFRESH_UPDATES == 0:
-                policy.refresh()
+        # The acting copy of the weights lags by up to ACT_REFRESH_UPDATES: copying them
+        # costs more than an update. Nothing acts during a burst of updates (the paper's
+        # 1000 after an episode), so the copy is made once, after it.
+        if learner.updates // ACT_REFRESH_UPDATES > refreshes:
+            policy.refresh()
 
     goal = recipe.episodes if stop_after_episodes is None else min(recipe.episodes, stop_after_episodes)
     recent: deque = deque(maxlen=100)
