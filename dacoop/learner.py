@@ -214,7 +214,8 @@ class _Adam:
         self.lr = lr
         self.exp_avg = torch.zeros_like(flat)
         self.exp_avg_sq = torch.zeros_like(flat)
-        self._steps = torch.zeros((), dtype=torch.float32)
+        # A float32 tensor, as torch.optim.Adam keeps it: exact up to 2 ** 24 steps.
+        self._steps = torch.zeros((), dtype=torch.float32, device=flat.device)
 
     @property
     def steps(self) -> int:
