@@ -6,6 +6,7 @@ episodes, so less noisy than the 100-episode checkpoint evaluations) and by its 
 checkpoint's greedy evaluation. Runs are resumable (rerunning skips finished ones).
 
     python scripts/ablate_fast.py --episodes 1000 --out runs/ablate [--only n_step_1]
+    python scripts/ablate_fast.py --episodes 6000 --out runs/ablate-full --only n_step_5   # a full-length run
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from dacoop.train import RECIPES, TrainConfig, train
 VARIANTS = {
     "fast": {},
     "n_step_1": {"n_step": 1},
+    "n_step_5": {"n_step": 5},
     "quarter_updates": {"updates_per_step": 0.25},
     "double_updates": {"updates_per_step": 2.0},
 }
