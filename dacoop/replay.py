@@ -158,7 +158,7 @@ class PrioritizedReplay:
         d = obs_size
         self._rows = np.zeros((capacity, 2 * d + 3), dtype=np.float32)
         self.obs, self.next_obs = self._rows[:, :d], self._rows[:, d : 2 * d]
-        self.actions, self.rewards, self.dones = self._rows[:, 2 * d], self._rows[:, 2 * d + 1], self._rows[:, 2 * d + 2]
+        self.actions, self.rewards, self.dones = (self._rows[:, 2 * d + k] for k in range(3))
         self.tree = SumTree(capacity)
         self.max_priority = 1.0
         self.position = 0
@@ -219,7 +219,8 @@ class PrioritizedReplay:
         weights = (weights / weights.max()).astype(np.float32)
         rows = self._rows[indices]
         d = self.obs_size
-        batch = Batch(rows[:, :d], rows[:, 2 * d].astype(np.int64), rows[:, 2 * d + 1], rows[:, d : 2 * d], rows[:, 2 * d + 2])
+        actions, rewards, dones = rows[:, 2 * d].astype(np.int64), rows[:, 2 * d + 1], rows[:, 2 * d + 2]
+        batch = Batch(rows[:, :d], actions, rewards, rows[:, d : 2 * d], dones)
         return indices, batch, weights
 
     def update_priorities(self, indices: np.ndarray, td_errors: np.ndarray) -> None:
