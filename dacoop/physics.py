@@ -139,6 +139,11 @@ class Physics:
         body = self.bodies[robot]
         body.position = (float(position[0]), float(position[1]))
         body.velocity = (0.0, 0.0)
+        # Chipmunk keeps the position correction of a body's last contact (its v_bias, which
+        # pymunk can neither read nor set) and applies it in the next step: a moved body
+        # would jump by up to a centimetre, and an episode would depend on how the one
+        # before it ended. A position update over no time (p += (v + v_bias) 0) clears it.
+        lib.cpBodyUpdatePosition(body._body, 0.0)
         self.space.reindex_shapes_for_body(body)
         self.positions[robot] = position
         self._contact_normals[robot].clear()

@@ -3,7 +3,10 @@
 Plays episodes like `dacoop eval` (same seeds) and, for every episode that ends in a
 collision, counts what the colliding pursuers hit (obstacle or teammate), whether that
 teammate had captured, how many pursuers had captured, and whether the pursuer was within
-0.5 m of the evader. Usage:
+0.5 m of the evader. A pursuer that hit a teammate while it was wall-following a real
+obstacle (its nearest obstacle point was a wall, not a captured teammate) is counted apart:
+a captured teammate is an obstacle point at its centre, so along a wall, whose surface is
+nearer, it never becomes the nearest point before the two touch. Usage:
 
     python scripts/failures.py --policy default --arena training --pursuers 4 --episodes 100 --seed 1000
     python scripts/failures.py --controller modified-apf --pursuers 4 --episodes 100 --seed 0
@@ -36,6 +39,7 @@ def main() -> None:
     for k in range(args.episodes):
         obs, _ = env.reset(seed=episode_seed(args.seed, k))
         while True:
+            before = env.snapshot()
             obs, _, terminated, truncated, info = controller.step(env, obs)
             if terminated or truncated:
                 break
@@ -48,6 +52,8 @@ def main() -> None:
         for i in np.flatnonzero(s.collided):
             if info["reward_terms"]["teammate"][i] < 0:
                 what = "a captured teammate" if s.captured[gaps[i].argmin()] else "an active teammate"
+                if s.wall_following[i] and not _is_virtual(before.nearest_obstacle_points[i], before.virtual_obstacles):
+                    what += " while wall-following a wall"
             else:
                 what = "an obstacle"
             near = np.linalg.norm(s.pursuer_positions[i] - s.evader_position) < 0.5
@@ -56,6 +62,10 @@ def main() -> None:
     print("colliding pursuers, by what they hit, pursuers captured, and distance to the evader (0.5 m):")
     for (what, captured, where), n in sorted(hits.items(), key=lambda x: -x[1]):
         print(f"  {n:4d}  {what}, {captured} captured, {where}")
+
+
+def _is_virtual(point: np.ndarray, virtual_obstacles: np.ndarray) -> bool:
+    return bool(len(virtual_obstacles)) and bool(np.isclose(virtual_obstacles, point).all(axis=1).any())
 
 
 if __name__ == "__main__":

@@ -168,8 +168,8 @@ def test_bad_actions_are_refused():
         env.step(np.zeros(3, dtype=int), {7: (1, 0)})
 
 
-def trajectory(seed, steps=1000):
-    env = PursuitEnv("training", n_pursuers=3, mode="train")
+def trajectory(seed, steps=1000, env=None):
+    env = env or PursuitEnv("training", n_pursuers=3, mode="train")
     env.reset(seed=seed)
     actions = np.random.default_rng(123)
     out = []
@@ -187,6 +187,15 @@ def test_same_seed_same_actions_bit_identical_and_seeds_differ():
     assert np.array_equal(a, b)
     c = trajectory(6)
     assert not (a.shape == c.shape and np.array_equal(a, c))
+
+
+def test_an_episode_does_not_depend_on_the_ones_before_it():
+    # Random-action episodes end with robots against walls and teammates; seed 4, after
+    # seeds 0-3, is one that a body's leftover contact correction used to change.
+    env = PursuitEnv("training", n_pursuers=3, mode="train")
+    for seed in range(4):
+        trajectory(seed, steps=400, env=env)
+    assert np.array_equal(trajectory(4, steps=400, env=env), trajectory(4, steps=400))
 
 
 def test_too_many_pursuers_for_the_row():

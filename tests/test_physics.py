@@ -92,3 +92,20 @@ def test_direct_query_equals_pymunks_public_query():
         info = w.space.point_query_nearest(tuple(p), math.inf, pymunk.ShapeFilter(mask=OBSTACLE))
         np.testing.assert_allclose(q, tuple(info.point), atol=1e-12)
         assert d == pytest.approx(abs(info.distance), abs=1e-9) or info.distance < 0
+
+
+def test_a_placed_robot_moves_as_if_it_had_always_been_there():
+    # A robot pressed into a wall and then placed in the open must move exactly like one
+    # that never touched anything: nothing of its last contact (chipmunk's position
+    # correction) may carry over, or an episode would depend on how the one before it ended.
+    pressed, fresh = world(), world()
+    pressed.reset(np.array([[0.3, 0.5]]), np.array([3.0, 4.5]))
+    run(pressed, [[-0.3, -0.3], [0.0, 0.4]], 20)  # into the lower-left corner; the evader into the top wall
+    start = (np.array([[2.5, 1.0]]), np.array([3.0, 3.5]))
+    pressed.reset(*start)
+    fresh.reset(*start)
+    velocities = [[0.0, 0.3], [-0.4, 0.0]]
+    run(pressed, velocities, 1)
+    run(fresh, velocities, 1)
+    np.testing.assert_array_equal(pressed.positions, fresh.positions)
+    np.testing.assert_allclose(fresh.positions, [[2.5, 1.03], [2.96, 3.5]], atol=1e-12)
