@@ -52,7 +52,8 @@ def _train(args: argparse.Namespace) -> int:
     from dacoop.viewer.cli import live_view_from_args
 
     view = live_view_from_args(args)
-    run = train(config, resume=bool(args.resume), progress=not args.quiet, view=view, compile=not args.no_compile)
+    run = train(config, resume=bool(args.resume), progress=not args.quiet, view=view, compile=not args.no_compile,
+                threads=args.threads)
     print(f"run finished: {run}")
     return 0
 
@@ -100,6 +101,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--seed", type=int, default=0)
     add_view_arguments(tr)
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
+    tr.add_argument("--threads", type=int, default=1,
+                    help="torch threads for the learner's update; 2 pays only on an otherwise idle machine")
     tr.add_argument("--no-compile", action="store_true",
                     help="do not torch.compile the learner's update (which needs a C++ compiler)")
     tr.set_defaults(run=_train)

@@ -16,8 +16,9 @@ tensors, so D3QNLearner(compile=True) can hand it to torch.compile whole.
 tests/test_learner.py checks the gradient against autograd through QNetwork.forward, the
 definition, and the Adam step against torch.optim.Adam.
 
-Before training on a CPU call torch.set_num_threads(1), as more threads only slow
-batches this small, and torch.set_flush_denormal(True) (see _Adam).
+Before training on a CPU call torch.set_flush_denormal(True) (see _Adam), and
+torch.set_num_threads(1) unless the machine's other cores are idle: batches this small
+gain little from a second core and lose much when it is busy.
 """
 
 from __future__ import annotations

@@ -218,18 +218,21 @@ def _save_state(run: Path, state: _State, learner: D3QNLearner, replay: Prioriti
 
 
 def train(config: TrainConfig, resume: bool = False, progress: bool = True, view=None,
-          stop_after_episodes: int | None = None, compile: bool = True) -> Path:
+          stop_after_episodes: int | None = None, compile: bool = True, threads: int = 1) -> Path:
     """Run (or resume) a training run; returns its folder.
 
     view: an optional live viewer (dacoop.viewer.LiveView) that follows environment 0.
     stop_after_episodes: stop cleanly once this many episodes are done (for tests).
     compile: run the learner's gradient through torch.compile (D3QNLearner); it changes
     the speed, not the results beyond float rounding.
+    threads: torch's threads for the learner's update (the environments step in this one).
+    More than one pays only on cores nothing else uses: batches this small lose more to
+    a busy core than they gain from a second one.
     """
     recipe = config.recipe
     run = Path(config.out)
     torch.manual_seed(config.seed)
-    torch.set_num_threads(1)
+    torch.set_num_threads(threads)
     torch.set_flush_denormal(True)
     changes: dict = {}
     if resume:
