@@ -229,6 +229,8 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
     More than one pays only on cores nothing else uses: batches this small lose more to
     a busy core than they gain from a second one.
     """
+    if threads < 1:
+        raise ValueError(f"threads must be at least 1, got {threads}")
     recipe = config.recipe
     run = Path(config.out)
     torch.manual_seed(config.seed)

@@ -73,6 +73,12 @@ def test_kill_and_resume_equals_an_uninterrupted_run(tmp_path):
     assert [json.loads(x)["episode"] for x in lines if "outcome" in x] == list(range(1, 9))
 
 
+def test_no_threads_is_refused_before_anything_is_written(tmp_path):
+    with pytest.raises(ValueError, match="threads must be at least 1, got 0"):
+        train(_config(tmp_path / "run"), progress=False, compile=False, threads=0)
+    assert not (tmp_path / "run").exists()
+
+
 def test_resume_refuses_a_different_configuration(tmp_path):
     config = _config(tmp_path / "run")
     train(dataclasses.replace(config, recipe=dataclasses.replace(TINY, episodes=2)), progress=False, compile=False)
