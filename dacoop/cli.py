@@ -39,7 +39,9 @@ def _train(args: argparse.Namespace) -> int:
 
     from dacoop.train import RECIPES, TrainConfig, train
 
-    changes = {k: v for k, v in (("episodes", args.episodes), ("updates_per_step", args.updates_per_step)) if v}
+    overrides = (("episodes", args.episodes), ("updates_per_step", args.updates_per_step),
+                 ("epsilon_start", args.epsilon_start))
+    changes = {k: v for k, v in overrides if v is not None}
     if args.resume:
         config = TrainConfig.from_dict(json.loads((Path(args.resume) / "config.json").read_text()))
         config = dataclasses.replace(config, out=args.resume, recipe=dataclasses.replace(config.recipe, **changes))
@@ -48,7 +50,8 @@ def _train(args: argparse.Namespace) -> int:
             raise ValueError("give --out RUN_FOLDER (or --resume RUN_FOLDER)")
         config = TrainConfig(out=args.out, arena=args.arena, n_pursuers=args.pursuers,
                              action_space=args.action_space, seed=args.seed,
-                             recipe=dataclasses.replace(RECIPES[args.recipe], **changes))
+                             recipe=dataclasses.replace(RECIPES[args.recipe], **changes),
+                             teams=tuple(args.teams or ()), init=args.init)
     from dacoop.viewer.cli import live_view_from_args
 
     view = live_view_from_args(args)
@@ -56,6 +59,16 @@ def _train(args: argparse.Namespace) -> int:
                 threads=args.threads)
     print(f"run finished: {run}")
     return 0
+
+
+def _team_sizes(text: str) -> tuple[int, ...]:
+    try:
+        sizes = tuple(int(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"team sizes must be integers separated by commas, got {text!r}") from None
+    if min(sizes) < 1:
+        raise argparse.ArgumentTypeError(f"team sizes must be at least 1, got {text!r}")
+    return sizes
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -96,6 +109,13 @@ def build_parser() -> argparse.ArgumentParser:
                     help="override the recipe's number of episodes (with --resume: train a run further)")
     tr.add_argument("--updates-per-step", type=float,
                     help="override the recipe's updates per step of all environments (also with --resume)")
+    tr.add_argument("--epsilon-start", type=float,
+                    help="override the recipe's first epsilon (lower it to fine-tune with --init)")
+    tr.add_argument("--teams", type=_team_sizes, metavar="N,N,...",
+                    help="train for several team sizes: the environments get these sizes in turn "
+                         "(e.g. 3,4,5,6; checkpoints are evaluated with --pursuers)")
+    tr.add_argument("--init", metavar="POLICY",
+                    help="start from this policy's weights (a checkpoint or 'default') instead of fresh ones")
     tr.add_argument("--out", help="run folder (created)")
     tr.add_argument("--resume", metavar="RUN", help="continue the run in this folder")
     tr.add_argument("--seed", type=int, default=0)

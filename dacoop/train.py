@@ -11,6 +11,11 @@ then episodes. Two recipes:
   four environments instead of 1000 per episode, 3-step returns, epsilon decayed over the
   first 1500 of 6000 episodes. docs/results.md measures which of these choices matter.
 
+Either recipe can start from a trained policy's weights (``TrainConfig.init``, to fine-tune
+it) and train for several team sizes at once (``TrainConfig.teams``: each environment keeps
+one size, and each size has its own replay, since a team's observations are as wide as it
+is; each update draws its batch from one of them, in proportion to what they hold).
+
 A run folder holds ``config.json`` (everything needed to rerun it), ``metrics.jsonl`` (one
 line per episode, plus one per evaluation; the same as TensorBoard scalars in ``tensorboard/``
 when TensorBoard is installed), ``checkpoints/epNNNNNN.pt`` (policy files every
@@ -38,7 +43,7 @@ from tqdm import tqdm
 from dacoop.env import PursuitEnv
 from dacoop.evaluate import OUTCOMES, EnvSpec, EpisodeResult, EvalResult, episode_seed, play_episode
 from dacoop.learner import D3QNLearner
-from dacoop.policy import Policy, PolicyController, PolicyMetadata, QNetwork, save_checkpoint
+from dacoop.policy import Policy, PolicyController, PolicyMetadata, QNetwork, load_policy, save_checkpoint
 from dacoop.replay import PrioritizedReplay, atomic_file
 
 
@@ -97,13 +102,28 @@ class TrainConfig:
     state_every: int = 100
     eval_episodes: int = 100
     """Greedy evaluation episodes for each checkpoint (seed 1_000_000 + seed: not trained on)."""
+    teams: tuple[int, ...] = ()
+    """Team sizes for a policy meant for several: environment e has teams[e % len(teams)]
+    pursuers, and each size has its own replay (its observations are as wide as its team).
+    Empty: every environment has n_pursuers. Checkpoints are evaluated with n_pursuers."""
+    init: str | None = None
+    """A policy file (or shipped name) whose weights start both networks, to fine-tune it;
+    None: fresh weights."""
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
     @classmethod
     def from_dict(cls, data: dict) -> TrainConfig:
-        return cls(**{**data, "recipe": Recipe(**data["recipe"])})
+        return cls(**{**data, "recipe": Recipe(**data["recipe"]), "teams": tuple(data.get("teams", ()))})
+
+    def team_sizes(self) -> tuple[int, ...]:
+        """The environments' team sizes, one per environment."""
+        sizes = self.teams or (self.n_pursuers,)
+        if len(sizes) > self.recipe.n_envs:
+            raise ValueError(f"teams: {len(sizes)} team sizes, but the {self.recipe.name} recipe steps only "
+                             f"{self.recipe.n_envs} environment{'s' * (self.recipe.n_envs != 1)}")
+        return tuple(sizes[e % len(sizes)] for e in range(self.recipe.n_envs))
 
 
 class RunningStd:
@@ -206,10 +226,15 @@ class _State:
         self.update_credit, self.best_success, self.wall_s = data["update_credit"], data["best_success"], data["wall_s"]
 
 
-def _save_state(run: Path, state: _State, learner: D3QNLearner, replay: PrioritizedReplay) -> None:
+def _replay_file(width: int, widths: list[int]) -> str:
+    return "replay.npz" if len(widths) == 1 else f"replay-{width}.npz"
+
+
+def _save_state(run: Path, state: _State, learner: D3QNLearner, replays: dict[int, PrioritizedReplay]) -> None:
     folder = run / "state"
     folder.mkdir(exist_ok=True)
-    replay.save(folder / "replay.npz")
+    for width, replay in replays.items():
+        replay.save(folder / _replay_file(width, list(replays)))
     with atomic_file(folder / "learner.pt") as f:
         torch.save(learner.state_dict(), f)
     # Written last: a state whose loop.json exists is complete.
@@ -232,6 +257,7 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
     if threads < 1:
         raise ValueError(f"threads must be at least 1, got {threads}")
     recipe = config.recipe
+    sizes = config.team_sizes()
     run = Path(config.out)
     torch.manual_seed(config.seed)
     torch.set_num_threads(threads)
@@ -248,17 +274,20 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
         (run / "checkpoints").mkdir(parents=True, exist_ok=True)
         (run / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
 
-    envs = [PursuitEnv(config.arena, config.n_pursuers, mode="train", action_space=config.action_space)
-            for _ in range(recipe.n_envs)]
-    n = envs[0].n
-    learner = D3QNLearner(QNetwork(), lr=recipe.lr, gamma=recipe.gamma, target_every=recipe.target_every,
+    envs = [PursuitEnv(config.arena, size, mode="train", action_space=config.action_space) for size in sizes]
+    resuming = resume and (run / "state" / "loop.json").exists()
+    # (A resumed run's weights come from its state, not from config.init.)
+    network = load_policy(config.init, expect=config.action_space).network if config.init and not resuming else None
+    learner = D3QNLearner(network, lr=recipe.lr, gamma=recipe.gamma, target_every=recipe.target_every,
                           n_step=recipe.n_step, compile=compile)
-    replay = PrioritizedReplay(envs[0].observation_size, recipe.replay_capacity, alpha=recipe.alpha)
+    # One replay per observation width (team size), sharing the recipe's capacity.
+    widths = sorted({env.observation_size for env in envs})
+    replays = {w: PrioritizedReplay(w, recipe.replay_capacity // len(widths), alpha=recipe.alpha) for w in widths}
     state = _State(config.seed)
-    if resume and (run / "state" / "loop.json").exists():
+    if resuming:
         state.load(json.loads((run / "state" / "loop.json").read_text()))
         learner.load_state_dict(torch.load(run / "state" / "learner.pt", weights_only=False))
-        replay = PrioritizedReplay.load(run / "state" / "replay.npz")
+        replays = {w: PrioritizedReplay.load(run / "state" / _replay_file(w, widths)) for w in widths}
     policy = Policy(learner.online, _metadata(config, state.episodes, None))
     nstep = NStep(recipe.n_step, recipe.gamma)
     metrics = _Metrics(run, state.episodes)
@@ -270,11 +299,18 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
         nstep.drop(e)
         return obs
 
+    def stored() -> int:
+        return sum(len(replay) for replay in replays.values())
+
     def learn(count: int) -> None:
         nonlocal loss
         beta = linear(recipe.beta_start, recipe.beta_end, state.episodes / recipe.episodes)
         refreshes = learner.updates // ACT_REFRESH_UPDATES
         for _ in range(count):
+            replay = replays[widths[0]]
+            if len(widths) > 1:  # each batch from one team size, drawn in proportion to its share
+                shares = np.array([len(replays[w]) for w in widths], dtype=float)
+                replay = replays[widths[state.rng.choice(len(widths), p=shares / shares.sum())]]
             indices, batch, weights = replay.sample(recipe.batch_size, beta, state.rng)
             td, loss = learner.update(batch, weights)
             replay.update_priorities(indices, td)
@@ -302,18 +338,24 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
         while in_flight:
             epsilon = linear(recipe.epsilon_start, recipe.epsilon_end, state.episodes / recipe.epsilon_decay_episodes)
             live = [e for e in range(recipe.n_envs) if running[e]]
-            actions = policy.act(np.concatenate([obs[e] for e in live]), epsilon, state.rng)
-            rows = []
-            for k, e in enumerate(live):
-                a = actions[k * n:(k + 1) * n]
+            actions = {}
+            for w in widths:  # one forward pass for all the pursuers of each team size
+                group = [e for e in live if envs[e].observation_size == w]
+                if group:
+                    chosen = policy.act(np.concatenate([obs[e] for e in group]), epsilon, state.rng)
+                    actions.update(zip(group, np.split(chosen, len(group))))
+            rows: dict[int, list] = {w: [] for w in widths}
+            for e in live:
+                a = actions[e]
                 next_obs, rewards, terminated, truncated, info = envs[e].step(a)
                 if view is not None and e == live[0] and view.wants_frame():
                     view.publish(envs[e].snapshot(), f"training: episode {state.episodes + 1}, epsilon {epsilon:.2f}")
                 acted = np.flatnonzero(info["active"])
                 state.reward_std.update(rewards[acted])
                 scaled = np.clip(rewards / state.reward_std.std, -recipe.reward_clip, recipe.reward_clip)
+                width_rows = rows[envs[e].observation_size]
                 for i in acted:
-                    rows += nstep.add((e, i), obs[e][i], a[i], scaled[i], next_obs[i], info["newly_captured"][i])
+                    width_rows += nstep.add((e, i), obs[e][i], a[i], scaled[i], next_obs[i], info["newly_captured"][i])
                 obs[e] = next_obs
                 state.env_steps += 1
                 if not (terminated or truncated):
@@ -324,10 +366,10 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
                 metrics.write({
                     "episode": state.episodes, "outcome": info["outcome"], "steps": info["step"],
                     "epsilon": round(epsilon, 4), "loss": None if math.isnan(loss) else round(loss, 5),
-                    "updates": learner.updates, "replay": len(replay),
+                    "updates": learner.updates, "replay": stored(),
                     "wall_s": round(wall_at_start + time.perf_counter() - session_start, 1)})
                 bar.update(1)
-                if recipe.updates_per_episode and len(replay) >= recipe.learning_starts:
+                if recipe.updates_per_episode and stored() >= recipe.learning_starts:
                     learn(recipe.updates_per_episode)
                 if state.episodes % config.checkpoint_every == 0:
                     state.wall_s = wall_at_start + time.perf_counter() - session_start
@@ -337,11 +379,12 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
                     in_flight += 1
                 else:
                     running[e] = False
-            if rows:
-                o, a, r, o2, d = zip(*rows)
-                replay.add_batch(np.array(o), np.array(a), np.array(r, dtype=np.float32), np.array(o2),
-                                 np.array(d, dtype=np.float32))
-            if recipe.updates_per_step and len(replay) >= recipe.learning_starts:
+            for w, new in rows.items():
+                if new:
+                    o, a, r, o2, d = zip(*new)
+                    replays[w].add_batch(np.array(o), np.array(a), np.array(r, dtype=np.float32), np.array(o2),
+                                         np.array(d, dtype=np.float32))
+            if recipe.updates_per_step and stored() >= recipe.learning_starts:
                 state.update_credit += recipe.updates_per_step
                 count = int(state.update_credit)
                 state.update_credit -= count
@@ -356,7 +399,7 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
         metrics.flush()
         # A resumed run acts with the saved weights, so the uninterrupted one must too.
         policy.refresh()
-        _save_state(run, state, learner, replay)
+        _save_state(run, state, learner, replays)
     save_checkpoint(run / "last.pt", learner.online, _metadata(config, state.episodes, None))
     bar.close()
     metrics.close()

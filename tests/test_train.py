@@ -158,3 +158,55 @@ def test_tensorboard_scalars_follow_the_metrics_when_installed(tmp_path):
     checkpoint = next(x for x in lines if "checkpoint" in x)
     [evaluated] = board.Scalars("eval/success")
     assert (evaluated.step, evaluated.value) == (checkpoint["episode"], pytest.approx(checkpoint["eval"]["success"]))
+
+
+def test_mixed_teams_keep_one_replay_per_team_size_and_resume_exactly(tmp_path):
+    config = dataclasses.replace(_config(tmp_path / "a"), recipe=dataclasses.replace(TINY, episodes=4), teams=(3, 5))
+    straight = train(config, progress=False, compile=False)
+    # Environment 0 has 3 pursuers (observations 5 + 2 * 2 wide), environment 1 has 5 (5 + 2 * 4).
+    replays = {p.name: np.load(p) for p in sorted((straight / "state").glob("replay*.npz"))}
+    assert sorted(replays) == ["replay-13.npz", "replay-9.npz"]
+    assert replays["replay-9.npz"]["obs"].shape[1] == 9 and replays["replay-13.npz"]["obs"].shape[1] == 13
+    assert all(len(r["obs"]) > 1000 for r in replays.values())
+    assert TrainConfig.from_dict(json.loads((straight / "config.json").read_text())) == config
+
+    resumed = dataclasses.replace(config, out=str(tmp_path / "b"))
+    train(resumed, progress=False, compile=False, stop_after_episodes=2)
+    train(resumed, resume=True, progress=False, compile=False)
+    wa, wb = _weights(straight / "last.pt"), _weights(tmp_path / "b" / "last.pt")
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
+    for name, a in replays.items():
+        b = np.load(tmp_path / "b" / "state" / name)
+        assert np.array_equal(a["obs"], b["obs"]) and np.array_equal(a["priorities"], b["priorities"])
+
+
+def test_more_team_sizes_than_environments_are_refused_before_anything_is_written(tmp_path):
+    config = TrainConfig(out=str(tmp_path / "run"), recipe=RECIPES["paper"], teams=(3, 4))
+    with pytest.raises(ValueError, match="teams: 2 team sizes, but the paper recipe steps only 1 environment$"):
+        train(config, progress=False, compile=False)
+    assert not (tmp_path / "run").exists()
+
+
+def test_init_starts_both_networks_from_the_policy(tmp_path):
+    from dacoop.policy import load_policy
+
+    # No update is made (learning never starts), so the run ends with the weights it began with.
+    recipe = dataclasses.replace(TINY, episodes=2, learning_starts=10**9)
+    run = train(dataclasses.replace(_config(tmp_path / "run"), recipe=recipe, init="default"),
+                progress=False, compile=False)
+    shipped = load_policy("default").network.state_dict()
+    learner = torch.load(run / "state" / "learner.pt", weights_only=False)
+    for weights in (_weights(run / "last.pt"), learner["online"], learner["target"]):
+        assert all(torch.equal(weights[k], shipped[k]) for k in shipped)
+
+
+def test_train_command_reads_team_sizes_and_names_a_bad_one(capsys):
+    from dacoop.cli import build_parser
+
+    args = build_parser().parse_args(["train", "--teams", "3,4,5,6", "--init", "default", "--epsilon-start", "0.1",
+                                      "--out", "runs/x"])
+    assert (args.teams, args.init, args.epsilon_start) == ((3, 4, 5, 6), "default", 0.1)
+    for bad, reason in (("3,x", "integers separated by commas, got '3,x'"), ("3,0", "at least 1, got '3,0'")):
+        with pytest.raises(SystemExit):
+            build_parser().parse_args(["train", "--teams", bad])
+        assert f"argument --teams: team sizes must be {reason}" in capsys.readouterr().err
