@@ -6,7 +6,11 @@ teammate had captured, how many pursuers had captured, and whether the pursuer w
 0.5 m of the evader. A pursuer that hit a teammate while it was wall-following a real
 obstacle (its nearest obstacle point was a wall, not a captured teammate) is counted apart:
 a captured teammate is an obstacle point at its centre, so along a wall, whose surface is
-nearer, it never becomes the nearest point before the two touch. Usage:
+nearer, it never becomes the nearest point before the two touch.
+
+It also says whether the team could fit where the evader stopped (at the first capture):
+the pursuers still hunting end on the capture ring (0.3 m from the evader's centre), at
+least 0.2 m apart, 0.1 m clear of obstacles and of the pursuers already captured. Usage:
 
     python scripts/failures.py --policy default --arena training --pursuers 4 --episodes 100 --seed 1000
     python scripts/failures.py --controller modified-apf --pursuers 4 --episodes 100 --seed 0
@@ -35,12 +39,17 @@ def main() -> None:
     spec = controller_spec(args.controller, args.eta, args.lam, args.policy)
     controller = spec.build()
     env = PursuitEnv(args.arena, args.pursuers, mode="eval", action_space=spec.action_space())
-    outcomes, hits = Counter(), Counter()
+    outcomes, hits, cramped = Counter(), Counter(), Counter()
     for k in range(args.episodes):
         obs, _ = env.reset(seed=episode_seed(args.seed, k))
+        room = None
         while True:
             before = env.snapshot()
             obs, _, terminated, truncated, info = controller.step(env, obs)
+            if room is None and info["captured"].any():
+                s = env.snapshot()
+                room = ring_room(env, s.evader_position, s.pursuer_positions[s.captured])
+                cramped[room < env.n] += 1
             if terminated or truncated:
                 break
         outcomes[info["outcome"]] += 1
@@ -59,9 +68,30 @@ def main() -> None:
             near = np.linalg.norm(s.pursuer_positions[i] - s.evader_position) < 0.5
             hits[(what, int(s.captured.sum()), "near the evader" if near else "away from it")] += 1
     print(", ".join(f"{o} {n}" for o, n in outcomes.most_common()), f"in {args.episodes} episodes")
+    print(f"the evader stopped where fewer than {env.n} pursuers fit on its capture ring in {cramped[True]} "
+          f"of the {cramped[True] + cramped[False]} episodes with a capture")
     print("colliding pursuers, by what they hit, pursuers captured, and distance to the evader (0.5 m):")
     for (what, captured, where), n in sorted(hits.items(), key=lambda x: -x[1]):
         print(f"  {n:4d}  {what}, {captured} captured, {where}")
+
+
+def ring_room(env: PursuitEnv, evader: np.ndarray, captured: np.ndarray, step_deg: float = 0.25) -> int:
+    """How many pursuers fit around the stopped evader: the captured ones, and as many more as
+    the free arcs of the capture ring hold at the teammate collision distance apart."""
+    world, rewards = env.world, env.reward_params
+    ring_m, gap_m = world.capture_distance_after_first_m, rewards.teammate_collision_distance_m
+    angles = np.radians(np.arange(0.0, 360.0, step_deg))
+    ring = evader + ring_m * np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    free = env.physics.nearest_obstacles(ring)[1] >= rewards.collision_distance_m
+    for teammate in captured:
+        free &= np.linalg.norm(ring - teammate, axis=1) >= gap_m
+    spacing = 2.0 * np.arcsin(gap_m / (2.0 * ring_m))
+    if free.all():
+        return len(captured) + int(2.0 * np.pi // spacing)
+    # Arcs of consecutive free samples, read from just after a blocked one.
+    blocked = int(np.flatnonzero(~free)[0])
+    runs = np.diff(np.flatnonzero(np.diff(np.r_[False, np.roll(free, -blocked), False].astype(int))))[::2]
+    return len(captured) + int(sum(int(np.radians((n - 1) * step_deg) // spacing) + 1 for n in runs))
 
 
 def _is_virtual(point: np.ndarray, virtual_obstacles: np.ndarray) -> bool:

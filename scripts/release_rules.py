@@ -1,0 +1,117 @@
+"""A policy under the authors' release's rules, where the simulator departs from them.
+
+The simulator has solid robots and walls (pymunk), and keeps the evader's obstacle law
+finite and repulsive at any distance. The authors' release moves robots by velocity * dt
+with nothing solid, so a robot may overlap a wall; it applies the law as written, which
+changes sign once the evader's centre is within a robot radius of a wall point and then
+pulls it in; and it freezes the evader for good once its centre is within 0.03 m of an
+obstacle point. This script plays the episodes of `dacoop eval` (same seeds) three ways:
+
+- simulator: as shipped;
+- kinematic: robots move by velocity * dt with no contact solving, so a collision is the
+  distance test alone (a centre within 0.1 m of an obstacle or 0.2 m of a teammate);
+- release: kinematic, and the evader's law and freeze as the release has them.
+
+    python scripts/release_rules.py --episodes 1000 --seed 1000
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from collections import Counter
+from contextlib import nullcontext
+from unittest import mock
+
+import numpy as np
+
+import dacoop.evader
+from dacoop import PursuitEnv
+from dacoop.controllers import add_controller_arguments, controller_spec
+from dacoop.evaluate import episode_seed, play_episode
+from dacoop.physics import Contacts, Physics
+
+FREEZE_M = 0.03
+"""The release stops the evader once its centre is this close to an obstacle point."""
+
+
+class KinematicPhysics(Physics):
+    """Robots moved by velocity * dt, nothing solid; only the obstacle queries of Physics."""
+
+    def step(self, velocities, dt_s: float) -> Contacts:
+        self.positions = self.positions + np.asarray(velocities, dtype=float) * dt_s
+        # No contacts: the environment's distance tests decide collisions on their own.
+        return Contacts([False] * self.n_pursuers, [False] * self.n_pursuers)
+
+
+def release_gain(distance_m: float, eta: float, influence_m: float, radius_m: float) -> float:
+    """The obstacle law as the release computes it: no floor, so it attracts inside a radius."""
+    if not distance_m < influence_m:
+        return 0.0
+    surface_m = (distance_m - radius_m) or 1e-12
+    return eta * (1.0 / surface_m - 1.0 / influence_m) / (surface_m * surface_m * max(distance_m, 1e-12))
+
+
+class ReleaseEnv(PursuitEnv):
+    """Kinematic robots; with evader_law, the evader frozen within FREEZE_M of an obstacle
+    point (its obstacle law is release_gain while play() runs it)."""
+
+    def __init__(self, arena: str, n_pursuers: int | None, evader_law: bool, **kwargs):
+        super().__init__(arena, n_pursuers, **kwargs)
+        self.physics = KinematicPhysics(self.arena, self.n, self.world.robot_radius_m)
+        self.evader_law = evader_law
+        self.froze = False
+
+    def reset(self, seed=None, options=None):
+        self.froze = False
+        return super().reset(seed, options)
+
+    def _evader_velocity(self) -> list[float]:
+        if self.evader_law and not self._any_captured:
+            if self.froze or math.dist(self.physics.positions[self.n], self._evader_point) < FREEZE_M:
+                self.froze = True
+                self._evader_mode, self._evader_force = "frozen", (0.0, 0.0)
+                return [0.0, 0.0]
+        return super()._evader_velocity()
+
+
+def play(env: PursuitEnv, controller, seed: int, episodes: int) -> tuple[Counter, list[int], int]:
+    """Outcome counts, capture times and the episodes in which the evader froze."""
+    outcomes, capture_steps, froze = Counter(), [], 0
+    release_law = isinstance(env, ReleaseEnv) and env.evader_law
+    with mock.patch.object(dacoop.evader, "repulsion_gain", release_gain) if release_law else nullcontext():
+        for k in range(episodes):
+            outcome, steps = play_episode(env, controller, episode_seed(seed, k))
+            outcomes[outcome] += 1
+            if outcome == "success":
+                capture_steps.append(steps)
+            froze += release_law and env.froze
+    return outcomes, capture_steps, froze
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_controller_arguments(parser, "policy", "default: the learned policy given by --policy")
+    parser.add_argument("--arena", default="training")
+    parser.add_argument("--pursuers", type=int, default=None)
+    parser.add_argument("--episodes", type=int, default=1000)
+    parser.add_argument("--seed", type=int, default=1000)
+    args = parser.parse_args()
+    spec = controller_spec(args.controller, args.eta, args.lam, args.policy)
+    controller = spec.build()
+    print(f"{controller.name}, {args.arena}, {args.episodes} episodes (seed {args.seed}):")
+    common = dict(mode="eval", action_space=spec.action_space())
+    envs = {
+        "simulator": PursuitEnv(args.arena, args.pursuers, **common),
+        "kinematic": ReleaseEnv(args.arena, args.pursuers, evader_law=False, **common),
+        "release": ReleaseEnv(args.arena, args.pursuers, evader_law=True, **common),
+    }
+    for rules, env in envs.items():
+        outcomes, capture_steps, froze = play(env, controller, args.seed, args.episodes)
+        rates = ", ".join(f"{o} {100 * outcomes[o] / args.episodes:.1f} %" for o in ("success", "collision", "timeout"))
+        mean = f"{np.mean(capture_steps):.1f}" if capture_steps else "-"
+        print(f"  {rules:9s}  {rates}, mean capture time {mean} steps, evader frozen in {froze} episodes")
+
+
+if __name__ == "__main__":
+    main()
