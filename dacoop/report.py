@@ -168,8 +168,13 @@ def report(args: argparse.Namespace) -> int:
               "(100 unless the run says otherwise, seeds not trained on).", "", "![learning curve](learning-curve.png)", ""]
     for label, run in runs.items():
         config = json.loads((run / "config.json").read_text())
+        team = f"{config['n_pursuers']} pursuers"
+        if config.get("teams"):
+            sizes = ", ".join(str(n) for n in config["teams"])
+            team = f"teams of {sizes} pursuers (checkpoints evaluated with {config['n_pursuers']})"
+        start = f", from `{config['init']}`" if config.get("init") else ""
         lines += [f"### {label}: `{run}`", "", f"recipe `{config['recipe']['name']}`, seed {config['seed']}, "
-                  f"arena {config['arena']}, {config['n_pursuers']} pursuers, {config['action_space']} actions", "",
+                  f"arena {config['arena']}, {team}, {config['action_space']} actions{start}", "",
                   "| episode | success | collision | time-out | wall time (s) |", "|---|---|---|---|---|"]
         for r in checkpoint_evals(run):
             e = r["eval"]

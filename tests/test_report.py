@@ -45,3 +45,10 @@ def test_report_writes_tables_and_figures_from_real_files(tmp_path):
     assert text.rstrip().endswith("## Notes by hand")
     for figure in ("learning-curve.png", "pursuers.png", "arenas.png", "ablation.png"):
         assert (out / figure).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+    # A run trained for several team sizes from a shipped policy says so.
+    config = json.loads((run / "config.json").read_text()) | {"teams": [3, 5], "init": "default"}
+    (run / "config.json").write_text(json.dumps(config))
+    assert args.run(args) == 0
+    assert ("recipe `fast`, seed 0, arena training, teams of 3, 5 pursuers (checkpoints evaluated with 3), "
+            "heading actions, from `default`") in (out / "results.md").read_text()
