@@ -257,11 +257,18 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
     if threads < 1:
         raise ValueError(f"threads must be at least 1, got {threads}")
     recipe = config.recipe
-    sizes = config.team_sizes()
+    _check_overrides(recipe)
     run = Path(config.out)
     torch.manual_seed(config.seed)
     torch.set_num_threads(threads)
     torch.set_flush_denormal(True)
+    # What can fail on bad input (arena, team sizes, the starting policy) comes before
+    # anything is written, so a mistake leaves no half-made run folder behind.
+    envs = [PursuitEnv(config.arena, size, mode="train", action_space=config.action_space)
+            for size in config.team_sizes()]
+    resuming = resume and (run / "state" / "loop.json").exists()
+    # (A resumed run's weights come from its state, not from config.init.)
+    network = load_policy(config.init, expect=config.action_space).network if config.init and not resuming else None
     changes: dict = {}
     if resume:
         saved = TrainConfig.from_dict(json.loads((run / "config.json").read_text()))
@@ -274,10 +281,6 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
         (run / "checkpoints").mkdir(parents=True, exist_ok=True)
         (run / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
 
-    envs = [PursuitEnv(config.arena, size, mode="train", action_space=config.action_space) for size in sizes]
-    resuming = resume and (run / "state" / "loop.json").exists()
-    # (A resumed run's weights come from its state, not from config.init.)
-    network = load_policy(config.init, expect=config.action_space).network if config.init and not resuming else None
     learner = D3QNLearner(network, lr=recipe.lr, gamma=recipe.gamma, target_every=recipe.target_every,
                           n_step=recipe.n_step, compile=compile)
     # One replay per observation width (team size), sharing the recipe's capacity.
@@ -404,6 +407,16 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
     bar.close()
     metrics.close()
     return run
+
+
+def _check_overrides(recipe: Recipe) -> None:
+    """The recipe fields `dacoop train` lets a user set, checked with the field named."""
+    if recipe.episodes < 1:
+        raise ValueError(f"episodes must be at least 1, got {recipe.episodes}")
+    if recipe.updates_per_step < 0:
+        raise ValueError(f"updates_per_step must be at least 0, got {recipe.updates_per_step}")
+    if not 0.0 <= recipe.epsilon_start <= 1.0:
+        raise ValueError(f"epsilon_start must be between 0 and 1, got {recipe.epsilon_start}")
 
 
 EXTENSIBLE = ("episodes", "updates_per_step")

@@ -180,9 +180,18 @@ def test_mixed_teams_keep_one_replay_per_team_size_and_resume_exactly(tmp_path):
         assert np.array_equal(a["obs"], b["obs"]) and np.array_equal(a["priorities"], b["priorities"])
 
 
-def test_more_team_sizes_than_environments_are_refused_before_anything_is_written(tmp_path):
-    config = TrainConfig(out=str(tmp_path / "run"), recipe=RECIPES["paper"], teams=(3, 4))
-    with pytest.raises(ValueError, match="teams: 2 team sizes, but the paper recipe steps only 1 environment$"):
+@pytest.mark.parametrize("change, error, message", [
+    ({"recipe": RECIPES["paper"], "teams": (3, 4)}, ValueError,
+     "teams: 2 team sizes, but the paper recipe steps only 1 environment$"),
+    ({"init": "no/such.pt"}, FileNotFoundError, "no/such.pt: no such checkpoint"),
+    ({"init": "d3qn"}, ValueError, "heading"),
+    ({"recipe": dataclasses.replace(TINY, epsilon_start=1.5)}, ValueError,
+     "epsilon_start must be between 0 and 1, got 1.5"),
+    ({"recipe": dataclasses.replace(TINY, episodes=0)}, ValueError, "episodes must be at least 1, got 0"),
+])
+def test_bad_settings_are_refused_before_anything_is_written(tmp_path, change, error, message):
+    config = dataclasses.replace(_config(tmp_path / "run"), **change)
+    with pytest.raises(error, match=message):
         train(config, progress=False, compile=False)
     assert not (tmp_path / "run").exists()
 
