@@ -54,7 +54,7 @@ def _pyplot():
 
 def learning_curve(runs: dict[str, Path], apf_success: float | None, out: Path) -> None:
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(7, 4))
+    fig, ax = plt.subplots(figsize=(9, 4))
     for label, run in runs.items():
         rows = checkpoint_evals(run)
         ax.plot([r["episode"] for r in rows], [100 * r["eval"]["success"] for r in rows], "o-", label=f"{label} (ours)")
@@ -66,7 +66,8 @@ def learning_curve(runs: dict[str, Path], apf_success: float | None, out: Path) 
     ax.set_ylabel("success rate (%)")
     ax.set_ylim(0, 100)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    # Beside the plot, not on it: with several runs a legend inside covers their points.
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     ax.set_title("Arena (a), 3 pursuers: greedy success of each checkpoint")
     fig.tight_layout()
     fig.savefig(out, dpi=120)
