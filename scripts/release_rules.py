@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import math
-from collections import Counter
 from contextlib import nullcontext
 from unittest import mock
 
@@ -28,7 +27,7 @@ import numpy as np
 import dacoop.evader
 from dacoop import PursuitEnv
 from dacoop.controllers import add_controller_arguments, controller_spec
-from dacoop.evaluate import episode_seed, play_episode
+from dacoop.evaluate import OUTCOMES, EpisodeResult, EvalResult, episode_seed, play_episode
 from dacoop.physics import Contacts, Physics
 
 FREEZE_M = 0.03
@@ -75,18 +74,15 @@ class ReleaseEnv(PursuitEnv):
         return super()._evader_velocity()
 
 
-def play(env: PursuitEnv, controller, seed: int, episodes: int) -> tuple[Counter, list[int], int]:
-    """Outcome counts, capture times and the episodes in which the evader froze."""
-    outcomes, capture_steps, froze = Counter(), [], 0
+def play(env: PursuitEnv, controller, seed: int, episodes: int) -> tuple[EvalResult, int]:
+    """The episodes' results, and in how many of them the evader froze."""
+    result, froze = EvalResult(controller.name, env.arena.name, env.n, seed), 0
     release_law = isinstance(env, ReleaseEnv) and env.evader_law
     with mock.patch.object(dacoop.evader, "repulsion_gain", release_gain) if release_law else nullcontext():
         for k in range(episodes):
-            outcome, steps = play_episode(env, controller, episode_seed(seed, k))
-            outcomes[outcome] += 1
-            if outcome == "success":
-                capture_steps.append(steps)
+            result.episodes.append(EpisodeResult(k, *play_episode(env, controller, episode_seed(seed, k))))
             froze += release_law and env.froze
-    return outcomes, capture_steps, froze
+    return result, froze
 
 
 def main() -> None:
@@ -107,9 +103,10 @@ def main() -> None:
         "release": ReleaseEnv(args.arena, args.pursuers, evader_law=True, **common),
     }
     for rules, env in envs.items():
-        outcomes, capture_steps, froze = play(env, controller, args.seed, args.episodes)
-        rates = ", ".join(f"{o} {100 * outcomes[o] / args.episodes:.1f} %" for o in ("success", "collision", "timeout"))
-        mean = f"{np.mean(capture_steps):.1f}" if capture_steps else "-"
+        result, froze = play(env, controller, args.seed, args.episodes)
+        rates = ", ".join(f"{o} {100 * result.rate(o):.1f} %" for o in OUTCOMES)
+        steps = result.mean_capture_steps()
+        mean = "-" if steps is None else f"{steps:.1f}"
         print(f"  {rules:9s}  {rates}, mean capture time {mean} steps, evader frozen in {froze} episodes")
 
 
