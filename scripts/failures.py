@@ -10,7 +10,8 @@ nearer, it never becomes the nearest point before the two touch.
 
 It also says whether the team could fit where the evader stopped (at the first capture):
 the pursuers still hunting end on the capture ring (0.3 m from the evader's centre), at
-least 0.2 m apart, 0.1 m clear of obstacles and of the pursuers already captured. Usage:
+least 0.2 m from each other and from the pursuers already captured, and 0.1 m clear of
+obstacles. Usage:
 
     python scripts/failures.py --policy default --arena training --pursuers 4 --episodes 100 --seed 1000
     python scripts/failures.py --controller modified-apf --pursuers 4 --episodes 100 --seed 0
