@@ -6,7 +6,8 @@ online and target networks, an Adam step, and the priority update. Acting is one
 pass for the 3 pursuers, through torch and through the numpy copy of the weights.
 
 It also plays evaluation episodes (training arena, 3 pursuers) with the network acting for
-all pursuers in one batched pass, and prints environment steps per second.
+all pursuers in one batched pass, and prints environment steps per second, also with the
+safety shield (dacoop.shield) checking every action.
 
     python benchmarks/learner_speed.py [--updates 2000] [--threads 1] [--eval-steps 20000] [--no-compile]
 
@@ -31,6 +32,7 @@ from dacoop.observation import N_LOCAL, SLOT_SIZE, observation_size
 from dacoop.params import N_ACTIONS
 from dacoop.policy import HEAD_HIDDEN, HIDDEN, TEAMMATE_FEATURES, Policy, PolicyMetadata
 from dacoop.replay import PrioritizedReplay
+from dacoop.shield import ShieldParams
 
 BATCH = 128
 CAPACITY = 1_000_000
@@ -92,13 +94,14 @@ def microseconds(fn, repeats: int) -> float:
     return best / repeats * 1e6
 
 
-def eval_steps_per_s(policy: Policy, steps: int) -> float:
-    """Evaluation-mode steps per second with the policy acting (untrained weights: the cost is the same)."""
+def eval_steps_per_s(policy: Policy, steps: int, shield=None) -> float:
+    """Evaluation-mode steps per second with the policy acting (untrained weights: the cost is
+    the same), through the shield if one (dacoop.shield.ShieldParams) is given."""
     from dacoop import PursuitEnv
     from dacoop.evaluate import episode_seed
     from dacoop.policy import PolicyController
 
-    env, controller = PursuitEnv("training", N_PURSUERS, mode="eval"), PolicyController(policy)
+    env, controller = PursuitEnv("training", N_PURSUERS, mode="eval"), PolicyController(policy, shield)
     obs, _ = env.reset(seed=episode_seed(0, 0))
     episodes = 1
     start = time.perf_counter()
@@ -131,6 +134,8 @@ def main() -> None:
         print(f"act_us_{backend} {microseconds(lambda: policy.act(obs3), 2000):.1f}")
 
     print(f"eval_steps_per_s {eval_steps_per_s(Policy(learner.online, metadata), args.eval_steps):.0f}")
+    shielded = eval_steps_per_s(Policy(learner.online, metadata), args.eval_steps // 4, ShieldParams())
+    print(f"eval_steps_per_s_shield {shielded:.0f}")
 
     indices, batch, weights = replay.sample(BATCH, 0.4, rng)
     start = time.perf_counter()

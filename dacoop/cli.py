@@ -19,7 +19,7 @@ def _eval(args: argparse.Namespace) -> int:
     from dacoop.controllers import controller_spec
     from dacoop.evaluate import EnvSpec, evaluate
 
-    controller = controller_spec(args.controller, args.eta, args.lam, args.policy)
+    controller = controller_spec(args.controller, args.eta, args.lam, args.policy, args.shield)
     env = EnvSpec(arena=args.arena, n_pursuers=args.pursuers, action_space=controller.action_space())
     from dacoop.viewer.cli import live_view_from_args
 
@@ -51,7 +51,7 @@ def _train(args: argparse.Namespace) -> int:
         config = TrainConfig(out=args.out, arena=args.arena, n_pursuers=args.pursuers,
                              action_space=args.action_space, seed=args.seed,
                              recipe=dataclasses.replace(RECIPES[args.recipe], **changes),
-                             teams=tuple(args.teams or ()), init=args.init)
+                             teams=tuple(args.teams or ()), init=args.init, shield=args.shield)
     from dacoop.viewer.cli import live_view_from_args
 
     view = live_view_from_args(args)
@@ -116,6 +116,8 @@ def build_parser() -> argparse.ArgumentParser:
                          "(e.g. 3,4,5,6; checkpoints are evaluated with --pursuers)")
     tr.add_argument("--init", metavar="POLICY",
                     help="start from this policy's weights (a checkpoint or 'default') instead of fresh ones")
+    tr.add_argument("--shield", action="store_true",
+                    help="act through the safety shield (dacoop.shield) while training and evaluating checkpoints")
     tr.add_argument("--out", help="run folder (created)")
     tr.add_argument("--resume", metavar="RUN", help="continue the run in this folder")
     tr.add_argument("--seed", type=int, default=0)

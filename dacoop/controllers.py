@@ -54,12 +54,18 @@ class ModifiedApf:
 
 @dataclass(frozen=True)
 class ControllerSpec:
-    """What to build: kind "apf" or "modified-apf" with eta and lam, or "policy" with a checkpoint."""
+    """What to build: kind "apf" or "modified-apf" with eta and lam, or "policy" with a
+    checkpoint, and for a policy optionally the safety shield (dacoop.shield)."""
 
     kind: str = "apf"
     eta: float = 0.15
     lam: float = 0.5
     policy: str = "default"
+    shield: bool = False
+
+    def __post_init__(self):
+        if self.shield and self.kind != "policy":
+            raise ValueError(f"the safety shield ranks a learned policy's actions; the {self.kind} controller has none")
 
     def build(self):
         if self.kind == "apf":
@@ -68,8 +74,9 @@ class ControllerSpec:
             return ModifiedApf(self.eta, self.lam)
         if self.kind == "policy":
             from dacoop.policy import PolicyController, load_policy
+            from dacoop.shield import ShieldParams
 
-            return PolicyController(load_policy(self.policy))
+            return PolicyController(load_policy(self.policy), ShieldParams() if self.shield else None)
         raise ValueError(f"unknown controller {self.kind!r}; choose one of {CONTROLLERS}")
 
     def action_space(self) -> str:
@@ -82,10 +89,11 @@ class ControllerSpec:
 
 
 def controller_spec(kind: str, eta: float | None = None, lam: float | None = None,
-                    policy: str = "default") -> ControllerSpec:
+                    policy: str = "default", shield: bool = False) -> ControllerSpec:
     """A ControllerSpec with the kind's default (eta, lambda) where none is given."""
     default_eta, default_lam = DEFAULT_PARAMETERS.get(kind, DEFAULT_PARAMETERS["apf"])
-    return ControllerSpec(kind, default_eta if eta is None else eta, default_lam if lam is None else lam, policy)
+    return ControllerSpec(kind, default_eta if eta is None else eta, default_lam if lam is None else lam, policy,
+                          shield)
 
 
 def add_controller_arguments(parser, default: str | None, default_help: str) -> None:
@@ -95,3 +103,6 @@ def add_controller_arguments(parser, default: str | None, default_help: str) -> 
     eta, lam = (", ".join(f"{kind} {pair[i]:g}" for kind, pair in DEFAULT_PARAMETERS.items()) for i in (0, 1))
     parser.add_argument("--eta", type=float, help=f"APF obstacle gain eta (default: {eta})")
     parser.add_argument("--lambda", dest="lam", type=float, help=f"APF teammate parameter lambda in m (default: {lam})")
+    parser.add_argument("--shield", action="store_true",
+                        help="a learned policy takes its best action that is safe one step ahead (dacoop.shield; "
+                             "not part of DACOOP)")

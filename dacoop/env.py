@@ -37,7 +37,10 @@ its spawn point, and the episode goes on.
 
 **External control**: ``step(actions, overrides={0: (1, 0), "evader": (0, 0)})`` drives the
 named agents for this step along the given heading vectors (a zero vector stands still)
-instead of their controllers; teleop and real robots use it.
+instead of their controllers; teleop and real robots use it. ``corrections={1: (0, 1)}``
+replaces the named pursuers' headings from their actions (at full speed) and is not external
+control: the safety shield (``dacoop.shield``) uses it, with ``lookahead()`` and
+``obstacle_clearance()``. Overrides win over corrections.
 
 Every step's details (forces, wall following, evader mode, ...) are in ``snapshot()``.
 """
@@ -67,6 +70,7 @@ from dacoop.params import (
 )
 from dacoop.physics import Physics
 from dacoop.rewards import step_reward
+from dacoop.shield import Lookahead
 
 ACTION_SPACES = ("dacoop", "heading")
 MODES = ("train", "eval")
@@ -117,6 +121,8 @@ class Snapshot:
     controlled: tuple
     """Agents driven by an external heading in the step just taken (pursuer indices, "evader")."""
     rewards: np.ndarray
+    corrected: tuple = ()
+    """Pursuers whose heading a safety shield replaced in the step just taken."""
 
 
 class PursuitEnv:
@@ -178,6 +184,7 @@ class PursuitEnv:
         self._set_decisions([Decision(0j, 0j, 0j, 0j, h, False, False) for h in self._hs])
         self._evader_mode, self._evader_force = "zigzag", (0.0, 0.0)
         self._controlled: tuple = ()
+        self._corrected: tuple = ()
         self._sense()
         self._started = True
         return self._observe(), {"outcome": None, "step": 0}
@@ -187,7 +194,7 @@ class PursuitEnv:
         self._etas = etas if etas is not None else [0.0] * self.n
         self._lams = lams if lams is not None else [0.0] * self.n
 
-    def step(self, actions: np.ndarray, overrides: Mapping | None = None):
+    def step(self, actions: np.ndarray, overrides: Mapping | None = None, corrections: Mapping | None = None):
         """Advance one step with one action index per pursuer; see the module docstring."""
         actions = np.asarray(actions)
         if actions.shape != (self.n,) or actions.dtype.kind not in "iu":
@@ -199,9 +206,9 @@ class PursuitEnv:
             turned = [h * _TURNS[a] for h, a in zip(self._hs, listed)]
             hs = [h / abs(h) for h in turned]  # (so that rounding never changes a heading's length)
             self._set_decisions([Decision(0j, 0j, 0j, h, h, False, False) for h in hs])
-            return self._advance(hs, overrides)
+            return self._advance(hs, overrides, corrections)
         etas, lams = zip(*(ACTION_TABLE[a] for a in listed))
-        return self._follow_field(etas, lams, overrides)
+        return self._follow_field(etas, lams, overrides, corrections)
 
     def step_parameters(self, eta: np.ndarray, lam: np.ndarray, overrides: Mapping | None = None):
         """Advance one step with explicit (eta, lambda) per pursuer (controllers outside the action table)."""
@@ -210,11 +217,11 @@ class PursuitEnv:
         self._check_running()
         return self._follow_field(per_pursuer(eta, self.n), per_pursuer(lam, self.n), overrides)
 
-    def _follow_field(self, etas, lams, overrides: Mapping | None):
+    def _follow_field(self, etas, lams, overrides: Mapping | None, corrections: Mapping | None = None):
         n, zs = self.n, self._zs
         decisions = decide(zs[:n], self._hs, zs[n], self._zo, etas, lams, self.apf)
         self._set_decisions(decisions, etas, lams)
-        return self._advance([d.heading for d in decisions], overrides)
+        return self._advance([d.heading for d in decisions], overrides, corrections)
 
     def _check_running(self) -> None:
         if not self._started:
@@ -222,7 +229,7 @@ class PursuitEnv:
         if self.outcome is not None:
             raise RuntimeError(f"the episode has ended ({self.outcome}); call reset()")
 
-    def _advance(self, hs: list[complex], overrides: Mapping | None):
+    def _advance(self, hs: list[complex], overrides: Mapping | None, corrections: Mapping | None = None):
         # The step works on plain Python numbers (positions and headings as complex x + iy,
         # flags as bools) and builds arrays only for what it returns: for a handful of pursuers
         # one numpy call costs more than the arithmetic it would replace.
@@ -230,6 +237,9 @@ class PursuitEnv:
         captured = self._captured
         active = [not done for done in captured]
         old_hs = self._hs
+        self._corrected = ()
+        if corrections:
+            hs = self._apply_corrections(corrections, hs)
         if self._any_captured:
             hs = [old if done else h for h, old, done in zip(hs, old_hs, captured)]
             speeds = [0.0 if done else world.pursuer_speed_mps for done in captured]
@@ -296,6 +306,18 @@ class PursuitEnv:
         )
         self._evader_mode, self._evader_force = decision.mode, decision.force
         return velocity.tolist()
+
+    def _apply_corrections(self, corrections: Mapping, hs: list[complex]) -> list[complex]:
+        hs = list(hs)
+        for i, direction in corrections.items():
+            if not (isinstance(i, (int, np.integer)) and 0 <= i < self.n):
+                raise ValueError(f"correction key must be a pursuer index 0..{self.n - 1}, got {i!r}")
+            x, y = normalize(np.asarray(direction, dtype=float).reshape(2)).tolist()
+            if x == 0.0 and y == 0.0:
+                raise ValueError(f"correction of pursuer {i} must be a non-zero heading, got {direction!r}")
+            hs[i] = complex(x, y)
+        self._corrected = tuple(sorted(int(i) for i in corrections))
+        return hs
 
     def _apply_overrides(self, overrides: Mapping, hs: list[complex], speeds: list[float], evader_velocity):
         hs, speeds = list(hs), list(speeds)
@@ -393,7 +415,33 @@ class PursuitEnv:
             capture_distance_m=self.capture_distance_m,
             controlled=self._controlled,
             rewards=np.array(self.rewards),
+            corrected=self._corrected,
         )
+
+    def lookahead(self) -> Lookahead:
+        """Where one step of each action would head each pursuer, from the current state (for
+        ``dacoop.shield``; the heading space's turns, or the field's headings for every
+        (eta, lambda) of the table)."""
+        n, zs = self.n, self._zs
+        if self.action_space == "heading":
+            headings = np.array([[h * turn for h in self._hs] for turn in _TURNS])
+            headings /= np.abs(headings)
+        else:
+            headings = np.array([
+                [d.heading for d in decide(zs[:n], self._hs, zs[n], self._zo, [eta] * n, [lam] * n, self.apf)]
+                for eta, lam in ACTION_TABLE
+            ])
+        return Lookahead(
+            positions=np.array(zs[:n]), headings=headings, active=~self.captured,
+            step_m=self.world.pursuer_speed_mps * self.world.dt_s, evader=zs[n],
+            capture_distance_m=self.capture_distance_m, robot_radius_m=self.world.robot_radius_m,
+        )
+
+    def obstacle_clearance(self, points: np.ndarray) -> np.ndarray:
+        """Surface clearance (m) of a robot centred at each complex point (M,) from the nearest
+        wall or obstacle (negative when it would overlap one)."""
+        _, distances = self.physics.nearest_obstacles(as_planar(np.asarray(points, dtype=complex)))
+        return distances - self.world.robot_radius_m
 
     @property
     def rng(self) -> np.random.Generator:

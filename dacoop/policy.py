@@ -35,6 +35,7 @@ from dacoop import __version__
 from dacoop.observation import LAYOUT_VERSION, N_LOCAL, SLOT_SIZE
 from dacoop.params import ACTION_TABLE, N_ACTIONS, heading_table
 from dacoop.replay import atomic_file
+from dacoop.shield import ShieldParams, shield_actions
 
 TEAMMATE_FEATURES = 128
 HIDDEN = 128
@@ -55,6 +56,18 @@ def teammate_count(obs_width: int) -> int:
     if k < 0 or rest:
         raise ValueError(f"observation width {obs_width} is not {N_LOCAL} + {SLOT_SIZE} k")
     return k
+
+
+def epsilon_greedy(q_values: np.ndarray, epsilon: float, rng: np.random.Generator | None) -> np.ndarray:
+    """The greedy actions (N,) of Q-values (N, A), each replaced by a uniform one with probability epsilon."""
+    actions = q_values.argmax(axis=1)
+    if epsilon > 0.0:
+        if rng is None:
+            raise ValueError("epsilon > 0 needs an rng (np.random.Generator)")
+        n = len(actions)
+        explore = rng.random(n) < epsilon
+        actions = np.where(explore, rng.integers(0, q_values.shape[1], n), actions)
+    return actions
 
 
 class QNetwork(nn.Module):
@@ -268,25 +281,23 @@ class Policy:
         self, obs: np.ndarray, epsilon: float = 0.0, rng: np.random.Generator | None = None
     ) -> np.ndarray:
         """Actions (N,) int64: greedy, each replaced by a uniform one with probability epsilon."""
-        actions = self.q_values(obs).argmax(axis=1)
-        if epsilon > 0.0:
-            if rng is None:
-                raise ValueError("act: epsilon > 0 needs an rng (np.random.Generator)")
-            n = len(actions)
-            explore = rng.random(n) < epsilon
-            actions = np.where(explore, rng.integers(0, self.metadata.n_actions, n), actions)
-        return actions
+        return epsilon_greedy(self.q_values(obs), epsilon, rng)
 
 
 class PolicyController:
     """A policy as a pursuer controller (the interface of dacoop.controllers): one env step
-    with the greedy actions; the step's Q-values stay in q_values for the viewer."""
+    with the greedy actions, or with a shield (dacoop.shield) the shield's; the
+    step's Q-values stay in q_values for the viewer, and which pursuers the shield turned off
+    their greedy action in shielded."""
 
-    def __init__(self, policy: Policy):
-        self.policy = policy
+    def __init__(self, policy: Policy, shield: ShieldParams | None = None):
+        self.policy, self.shield = policy, shield
         md = policy.metadata
         self.name = f"policy ({md.recipe}, {md.episodes} episodes, {md.action_space} actions)"
+        if shield is not None:
+            self.name += f" + shield ({shield.margin_m:g} m)"
         self.q_values: np.ndarray | None = None
+        self.shielded: np.ndarray | None = None
 
     def step(self, env: Any, obs: np.ndarray, overrides: Any = None):
         if env.action_space != self.policy.metadata.action_space:
@@ -295,7 +306,11 @@ class PolicyController:
                 f"the environment in {env.action_space!r}"
             )
         self.q_values = self.policy.q_values(obs)
-        return env.step(self.q_values.argmax(axis=1), overrides)
+        if self.shield is None:
+            return env.step(self.q_values.argmax(axis=1), overrides)
+        result = shield_actions(self.q_values, env.lookahead(), env.obstacle_clearance, self.shield)
+        self.shielded = result.shielded
+        return env.step(result.actions, overrides, result.corrections)
 
 
 def save_checkpoint(path: str | os.PathLike, network: QNetwork, metadata: PolicyMetadata) -> None:

@@ -2,7 +2,7 @@
 
 Reads each run's metrics.jsonl (the greedy evaluations of its checkpoints) and the JSON
 files written by `dacoop eval --json` (named LABEL-ARENA-N.json, LABEL one of policy, d3qn,
-modified). Usage:
+shield_policy, shield_d3qn (the same through the safety shield), modified). Usage:
 
     dacoop report --run DACOOP=runs/fast-s0 --evals runs/eval --out docs [--ablation runs/ablate/ablation.json]
 """
@@ -20,6 +20,9 @@ PAPER_CURVE = {"DACOOP": [16, 35, 75, 87, 89, 92, 94], "D3QN": [8, 17, 47, 78, 8
 PAPER_CURVE_EPISODES = [1000, 2000, 3000, 4000, 5000, 6000, 7000]
 PAPER_PURSUERS = {"DACOOP": [94, 88, 93, 92], "D3QN": [93, 3, 4, 0], "modified APF": [14.6, 25, 22, 19]}
 PAPER_ARENAS = {"DACOOP": (94, 58), "D3QN": (93, 40), "modified APF": (14.6, 0)}
+SHIELDED = " + shield"
+"""Label suffix of a policy evaluated through the safety shield (not in the paper: its row
+compares with the paper's policy without one)."""
 
 
 def checkpoint_evals(run: Path) -> list[dict]:
@@ -137,7 +140,10 @@ def report(args: argparse.Namespace) -> int:
 
     apf = evals.get(("modified", "training", 3))
     learning_curve(runs, apf["success"]["rate"] if apf else None, out / "learning-curve.png")
-    labels = {"policy": "DACOOP", "d3qn": "D3QN", "modified": "modified APF"}
+    labels = {"policy": "DACOOP", "shield_policy": f"DACOOP{SHIELDED}", "d3qn": "D3QN",
+              "shield_d3qn": f"D3QN{SHIELDED}", "modified": "modified APF"}
+    labels = {key: label for key, label in labels.items()
+              if not key.startswith("shield_") or any(k[0] == key for k in evals)}
     pursuers = [3, 4, 5, 6]
     series = {}
     for key, label in labels.items():
@@ -156,14 +162,15 @@ def report(args: argparse.Namespace) -> int:
              "unless noted.", "", "## Training against validation arena (3 pursuers)", "",
              "| controller | arena (a) | paper | arena (b) | paper |", "|---|---|---|---|---|"]
     for key, label in labels.items():
-        pa, pb = PAPER_ARENAS[label]
+        pa, pb = PAPER_ARENAS[label.removesuffix(SHIELDED)]
         lines.append(f"| {label} | {pct(evals.get((key, 'training', 3)))} | {pa} % | "
                      f"{pct(evals.get((key, 'validation', 3)))} | {pb} % |")
     lines += ["", "![arenas](arenas.png)", "", "## Success against the number of pursuers (arena (a))", "",
               "| controller | " + " | ".join(f"{n}" for n in pursuers) + " |", "|---" * (len(pursuers) + 1) + "|"]
     for key, label in labels.items():
         lines.append(f"| {label} (ours) | " + " | ".join(pct(evals.get((key, "training", n))) for n in pursuers) + " |")
-        lines.append(f"| {label} (paper) | " + " | ".join(f"{v} %" for v in PAPER_PURSUERS[label]) + " |")
+        if label in PAPER_PURSUERS:
+            lines.append(f"| {label} (paper) | " + " | ".join(f"{v} %" for v in PAPER_PURSUERS[label]) + " |")
     lines += ["", "![pursuers](pursuers.png)", "", "## Learning curve (arena (a), 3 pursuers)", "",
               "Each point is a checkpoint's greedy success over the run's own evaluation episodes "
               "(100 unless the run says otherwise, seeds not trained on).", "", "![learning curve](learning-curve.png)", ""]
@@ -174,6 +181,7 @@ def report(args: argparse.Namespace) -> int:
             sizes = ", ".join(str(n) for n in config["teams"])
             team = f"teams of {sizes} pursuers (checkpoints evaluated with {config['n_pursuers']})"
         start = f", from `{config['init']}`" if config.get("init") else ""
+        start += ", acting through the safety shield" if config.get("shield") else ""
         lines += [f"### {label}: `{run}`", "", f"recipe `{config['recipe']['name']}`, seed {config['seed']}, "
                   f"arena {config['arena']}, {team}, {config['action_space']} actions{start}", "",
                   "| episode | success | collision | time-out | wall time (s) |", "|---|---|---|---|---|"]

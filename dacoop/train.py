@@ -43,8 +43,11 @@ from tqdm import tqdm
 from dacoop.env import PursuitEnv
 from dacoop.evaluate import OUTCOMES, EnvSpec, EpisodeResult, EvalResult, episode_seed, play_episode
 from dacoop.learner import D3QNLearner
-from dacoop.policy import Policy, PolicyController, PolicyMetadata, QNetwork, load_policy, save_checkpoint
+from dacoop.policy import (
+    Policy, PolicyController, PolicyMetadata, QNetwork, epsilon_greedy, load_policy, save_checkpoint,
+)
 from dacoop.replay import PrioritizedReplay, atomic_file
+from dacoop.shield import ShieldParams, shield_actions
 
 
 ACT_REFRESH_UPDATES = 20
@@ -109,6 +112,9 @@ class TrainConfig:
     init: str | None = None
     """A policy file (or shipped name) whose weights start both networks, to fine-tune it;
     None: fresh weights."""
+    shield: bool = False
+    """Act through the safety shield (dacoop.shield), exploring actions included, and evaluate
+    the checkpoints with it; the replay stores the actions taken."""
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -196,7 +202,7 @@ def _metadata(config: TrainConfig, episodes: int, success: float | None) -> Poli
 def evaluate_policy(policy: Policy, config: TrainConfig, episodes: int, seed: int) -> dict:
     """Greedy outcome rates and mean capture steps of a policy over fixed evaluation episodes."""
     env = EnvSpec(config.arena, config.n_pursuers, "eval", config.action_space).build()
-    controller = PolicyController(policy)
+    controller = PolicyController(policy, ShieldParams() if config.shield else None)
     result = EvalResult(controller.name, env.arena.name, env.n, seed)
     result.episodes = [EpisodeResult(k, *play_episode(env, controller, episode_seed(seed, k))) for k in range(episodes)]
     return {outcome: result.rate(outcome) for outcome in OUTCOMES} | {"mean_capture_steps": result.mean_capture_steps()}
@@ -323,6 +329,7 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
         if learner.updates // ACT_REFRESH_UPDATES > refreshes:
             policy.refresh()
 
+    shield = ShieldParams() if config.shield else None
     goal = recipe.episodes if stop_after_episodes is None else min(recipe.episodes, stop_after_episodes)
     recent: deque = deque(maxlen=100)
     loss, last_t, last_updates = float("nan"), time.perf_counter(), learner.updates
@@ -341,16 +348,21 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
         while in_flight:
             epsilon = linear(recipe.epsilon_start, recipe.epsilon_end, state.episodes / recipe.epsilon_decay_episodes)
             live = [e for e in range(recipe.n_envs) if running[e]]
-            actions = {}
+            actions, q_values = {}, {}
             for w in widths:  # one forward pass for all the pursuers of each team size
                 group = [e for e in live if envs[e].observation_size == w]
                 if group:
-                    chosen = policy.act(np.concatenate([obs[e] for e in group]), epsilon, state.rng)
+                    q = policy.q_values(np.concatenate([obs[e] for e in group]))
+                    chosen = epsilon_greedy(q, epsilon, state.rng)
                     actions.update(zip(group, np.split(chosen, len(group))))
+                    q_values.update(zip(group, np.split(q, len(group))))
             rows: dict[int, list] = {w: [] for w in widths}
             for e in live:
-                a = actions[e]
-                next_obs, rewards, terminated, truncated, info = envs[e].step(a)
+                a, corrections = actions[e], None
+                if shield is not None:
+                    safe = shield_actions(q_values[e], envs[e].lookahead(), envs[e].obstacle_clearance, shield, a)
+                    a, corrections = safe.actions, safe.corrections
+                next_obs, rewards, terminated, truncated, info = envs[e].step(a, corrections=corrections)
                 if view is not None and e == live[0] and view.wants_frame():
                     view.publish(envs[e].snapshot(), f"training: episode {state.episodes + 1}, epsilon {epsilon:.2f}")
                 acted = np.flatnonzero(info["active"])

@@ -1,7 +1,8 @@
 """Every evaluation docs/results.md is made from: each controller in each arena and team size.
 
 1000 episodes each, as `dacoop eval` plays them: the learned policies with seed 1000 (episodes
-they were neither trained nor selected on), the hand-written controllers with seed 0. Writes
+they were neither trained nor selected on), also through the safety shield (`--shield`), the
+hand-written controllers with seed 0. Writes
 LABEL-ARENA-N.json, the names `dacoop report --evals` reads, and skips the files already
 there, so a stopped run picks up where it was. Usage:
 
@@ -19,11 +20,13 @@ from dacoop.evaluate import EnvSpec, evaluate
 
 TEAMS = [("training", 3), ("training", 4), ("training", 5), ("training", 6), ("validation", 3)]
 CONTROLLERS = {
-    # label: (controller, eta, lambda, policy, seed, cases)
-    "policy": ("policy", None, None, "default", 1000, TEAMS),
-    "d3qn": ("policy", None, None, "d3qn", 1000, TEAMS),
-    "modified-apf": ("modified-apf", None, None, None, 0, TEAMS),
-    "apf": ("apf", 0.15, 0.5, None, 0, [("training", 3), ("validation", 3)]),
+    # label: (controller, eta, lambda, policy, seed, cases, shield)
+    "policy": ("policy", None, None, "default", 1000, TEAMS, False),
+    "d3qn": ("policy", None, None, "d3qn", 1000, TEAMS, False),
+    "shield_policy": ("policy", None, None, "default", 1000, TEAMS, True),
+    "shield_d3qn": ("policy", None, None, "d3qn", 1000, TEAMS, True),
+    "modified-apf": ("modified-apf", None, None, None, 0, TEAMS, False),
+    "apf": ("apf", 0.15, 0.5, None, 0, [("training", 3), ("validation", 3)], False),
 }
 
 
@@ -36,8 +39,8 @@ def main() -> None:
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     for label in args.only:
-        kind, eta, lam, policy, seed, cases = CONTROLLERS[label]
-        controller = controller_spec(kind, eta, lam, policy)
+        kind, eta, lam, policy, seed, cases, shield = CONTROLLERS[label]
+        controller = controller_spec(kind, eta, lam, policy, shield)
         for arena, n in cases:
             path = args.out / f"{label}-{arena}-{n}.json"
             if path.exists():

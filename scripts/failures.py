@@ -8,6 +8,10 @@ obstacle (its nearest obstacle point was a wall, not a captured teammate) is cou
 a captured teammate is an obstacle point at its centre, so along a wall, whose surface is
 nearer, it never becomes the nearest point before the two touch.
 
+For every time-out it counts how many pursuers had captured and whether the ones still
+hunting ended within 0.5 m of the evader (stuck beside a stopped evader, as the safety
+shield's time-outs are) or farther.
+
 It also says whether the team could fit where the evader stopped (at the first capture):
 the pursuers still hunting end on the capture ring (0.3 m from the evader's centre), at
 least 0.2 m from each other and from the pursuers already captured, and 0.1 m clear of
@@ -37,10 +41,10 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--seed", type=int, default=1000)
     args = parser.parse_args()
-    spec = controller_spec(args.controller, args.eta, args.lam, args.policy)
+    spec = controller_spec(args.controller, args.eta, args.lam, args.policy, args.shield)
     controller = spec.build()
     env = PursuitEnv(args.arena, args.pursuers, mode="eval", action_space=spec.action_space())
-    outcomes, hits, cramped = Counter(), Counter(), Counter()
+    outcomes, hits, cramped, stuck = Counter(), Counter(), Counter(), Counter()
     for k in range(args.episodes):
         obs, _ = env.reset(seed=episode_seed(args.seed, k))
         room = None
@@ -54,9 +58,13 @@ def main() -> None:
             if terminated or truncated:
                 break
         outcomes[info["outcome"]] += 1
+        s = env.snapshot()
+        if info["outcome"] == "timeout":
+            hunting = s.pursuer_positions[~s.captured]
+            near = (np.linalg.norm(hunting - s.evader_position, axis=1) < 0.5).all()
+            stuck[(int(s.captured.sum()), "within 0.5 m of the evader" if near else "some farther")] += 1
         if info["outcome"] != "collision":
             continue
-        s = env.snapshot()
         gaps = np.linalg.norm(s.pursuer_positions[:, None] - s.pursuer_positions[None], axis=2) + np.diag(
             np.full(env.n, np.inf))
         for i in np.flatnonzero(s.collided):
@@ -74,6 +82,9 @@ def main() -> None:
     print("colliding pursuers, by what they hit, pursuers captured, and distance to the evader (0.5 m):")
     for (what, captured, where), n in sorted(hits.items(), key=lambda x: -x[1]):
         print(f"  {n:4d}  {what}, {captured} captured, {where}")
+    print("time-outs, by pursuers captured and where the ones still hunting ended:")
+    for (captured, where), n in sorted(stuck.items(), key=lambda x: -x[1]):
+        print(f"  {n:4d}  {captured} captured, {where}")
 
 
 def ring_room(env: PursuitEnv, evader: np.ndarray, captured: np.ndarray, step_deg: float = 0.25) -> int:

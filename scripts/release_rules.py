@@ -93,7 +93,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=1000)
     parser.add_argument("--seed", type=int, default=1000)
     args = parser.parse_args()
-    spec = controller_spec(args.controller, args.eta, args.lam, args.policy)
+    spec = controller_spec(args.controller, args.eta, args.lam, args.policy, args.shield)
     controller = spec.build()
     print(f"{controller.name}, {args.arena}, {args.episodes} episodes (seed {args.seed}):")
     common = dict(mode="eval", action_space=spec.action_space())

@@ -52,3 +52,14 @@ def test_report_writes_tables_and_figures_from_real_files(tmp_path):
     assert args.run(args) == 0
     assert ("recipe `fast`, seed 0, arena training, teams of 3, 5 pursuers (checkpoints evaluated with 3), "
             "heading actions, from `default`") in (out / "results.md").read_text()
+
+    # A shielded evaluation gets its own rows, compared with the paper's policy without one.
+    assert "+ shield" not in text
+    _evaluation(evals / "shield_policy-training-3.json", "policy + shield", "training", 3, ["success"] * 4)
+    (run / "config.json").write_text(json.dumps(config | {"teams": [], "init": None, "shield": True}))
+    assert args.run(args) == 0
+    text = (out / "results.md").read_text()
+    assert "| DACOOP + shield | 100.0 % (51.0-100.0) | 94 % | not run | 58 % |" in text
+    assert "| DACOOP + shield (ours) | 100.0 % (51.0-100.0) | not run | not run | not run |" in text
+    assert "DACOOP + shield (paper)" not in text
+    assert "3 pursuers, heading actions, acting through the safety shield" in text

@@ -73,10 +73,12 @@ def capture_lab():
     return parse_lab(json.dumps(data), "capture-lab", REPO / "labs")
 
 
-def test_pursuers_capture_the_simulated_evader_over_the_ptys():
-    # The shipped DACOOP policy drives the fake robots (it captured in 4.8 s here).
-    report = Simulation(capture_lab(), seed=1).run(ControllerSpec("policy", policy="default"), max_duration_s=20.0,
-                                                   out=quiet())
+@pytest.mark.parametrize("shield", [False, True])
+def test_pursuers_capture_the_simulated_evader_over_the_ptys(shield):
+    # The shipped DACOOP policy drives the fake robots (it captured in 4.8 s here), also through
+    # the safety shield, which reads the tracked robots' positions and the lab's obstacles.
+    spec = ControllerSpec("policy", policy="default", shield=shield)
+    report = Simulation(capture_lab(), seed=1).run(spec, max_duration_s=20.0, out=quiet())
     assert report["outcome"] == "success", format_report(report)
     assert report["duration_s"] < 10.0
     assert report["loop_rate_hz"] == pytest.approx(15.0, abs=0.5)

@@ -219,3 +219,21 @@ def test_train_command_reads_team_sizes_and_names_a_bad_one(capsys):
         with pytest.raises(SystemExit):
             build_parser().parse_args(["train", "--teams", bad])
         assert f"argument --teams: team sizes must be {reason}" in capsys.readouterr().err
+
+
+def test_a_shielded_run_acts_through_the_shield_and_says_so(tmp_path):
+    from unittest import mock
+
+    import dacoop.train
+    from dacoop.shield import shield_actions
+
+    recipe = dataclasses.replace(TINY, episodes=2, learning_starts=10**9)
+    config = dataclasses.replace(_config(tmp_path / "run"), recipe=recipe, init="default", shield=True,
+                                 checkpoint_every=2)
+    with mock.patch.object(dacoop.train, "shield_actions", wraps=shield_actions) as shield:
+        run = train(config, progress=False, compile=False)
+    # Every step of both environments goes through it; the exploring actions are its nominal ones.
+    steps = sum(json.loads(line)["steps"] for line in (run / "metrics.jsonl").read_text().splitlines()
+                if '"outcome"' in line)
+    assert shield.call_count >= steps and all(call.args[4] is not None for call in shield.call_args_list[:steps])
+    assert TrainConfig.from_dict(json.loads((run / "config.json").read_text())).shield is True

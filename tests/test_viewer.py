@@ -475,3 +475,25 @@ def test_learned_policies_drive_the_viewer_and_show_their_q_values(tmp_path):
         assert viewer._frames[-1].q_values is None  # headings are no (eta, lambda) grid
     finally:
         viewer.close()
+
+
+def test_the_shield_checkbox_turns_the_shield_on_for_the_learned_policies():
+    viewer = Viewer(ViewerConfig(port=0, seed=3))  # the shipped policies
+    try:
+        assert viewer.gui_shield.visible and not viewer.gui_shield.value
+        assert "shield" not in viewer.controller.name
+        viewer.start()
+        viewer.commands.put(("pause",))
+        viewer.commands.put(("shield", True))
+        viewer.commands.put(("step",))
+        wait_until(lambda: viewer.env.step_count >= 1 and viewer.commands.empty(), what="a shielded step")
+        assert viewer.controller.name.endswith("+ shield (0.01 m)") and viewer.controller.shielded is not None
+        viewer.commands.put(("controller", "d3qn"))
+        viewer.commands.put(("controller", "apf"))
+        wait_until(lambda: viewer.commands.empty() and viewer.kind == "apf", what="the APF controller")
+        assert not viewer.gui_shield.visible  # the APF has no actions to rank
+        viewer.commands.put(("controller", "d3qn"))
+        wait_until(lambda: viewer.commands.empty() and viewer.kind == "d3qn", what="the D3QN baseline")
+        assert "shield" in viewer.controller.name and viewer.gui_shield.visible
+    finally:
+        viewer.close()

@@ -84,9 +84,9 @@ def add_calibrate_parser(subparsers) -> argparse.ArgumentParser:
 # --- dacoop robots -----------------------------------------------------------------------------
 
 def _controller_spec(args):
-    if args.controller is None:
-        return None
-    return controller_spec(args.controller, args.eta, args.lam, args.policy)
+    if args.controller is None and not args.shield:
+        return None  # the loop's default: the shipped policy, APF where none ships
+    return controller_spec(args.controller or "policy", args.eta, args.lam, args.policy, args.shield)
 
 
 def _open_view(address):

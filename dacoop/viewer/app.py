@@ -20,6 +20,7 @@ it when recording. Episodes play back to back: after one ends the view holds for
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import queue
 import sys
@@ -53,7 +54,8 @@ def build_controller(kind: str, config: ViewerConfig, eta: float, lam: float):
         return ControllerSpec(kind=kind, eta=eta, lam=lam).build(), "dacoop"
     if kind not in CONTROLLERS:
         raise ValueError(f"unknown controller {kind!r}; choose one of {', '.join(CONTROLLERS)}")
-    spec = ControllerSpec(kind="policy", policy=config.policy if kind == "policy" else config.d3qn_policy)
+    spec = ControllerSpec(kind="policy", policy=config.policy if kind == "policy" else config.d3qn_policy,
+                          shield=config.shield)
     controller, action_space = spec.build(), spec.action_space()
     wanted = "dacoop" if kind == "policy" else "heading"
     if action_space != wanted:
@@ -169,6 +171,10 @@ class Viewer:
             self._on_input(self.gui_eta, "eta", float)
             self.gui_lam = gui.add_number("λ (lambda, m)", self.lam, step=0.01, min=0.0, visible=apf)
             self._on_input(self.gui_lam, "lambda", float)
+            self.gui_shield = gui.add_checkbox("Safety shield", config.shield, visible=not apf,
+                                               hint="the policy takes its best action that is safe one step ahead "
+                                                    "(not part of DACOOP)")
+            self._on_input(self.gui_shield, "shield", bool)
             if self.unavailable:
                 gui.add_markdown("\n\n".join(f"*{CONTROLLERS[k]} unavailable:* {reason}"
                                              for k, reason in self.unavailable.items()))
@@ -319,6 +325,10 @@ class Viewer:
         state = "playing" if self.playing else "paused"
         lines = [f"**{self.controller.name}** on **{self.env.arena.name}**, seed {self.seed}, "
                  f"{state} at {self.speed}  ", self.stats.summary_markdown()]
+        shielded = getattr(self.controller, "shielded", None)
+        if shielded is not None and shielded.any():
+            lines.append("  \n**shield**: kept " + ", ".join(f"P{i}" for i in np.flatnonzero(shielded))
+                         + " off the greedy action")
         if self.teleop is not None:
             lines.append(f"  \n**teleop**: {self._agent_label(self.teleop.agent)} "
                          f"({'moving' if self.teleop.moving else 'stopped'})")
@@ -448,9 +458,18 @@ class Viewer:
         controller, action_space = self._controller(kind)
         self.kind, self.controller = kind, controller
         self.gui_eta.visible = self.gui_lam.visible = kind in ("apf", "modified-apf")
+        self.gui_shield.visible = kind not in ("apf", "modified-apf")
         if action_space != self.env.action_space:
             self._rebuild(self.env.arena, self.env.n, action_space)
         self._start_episode()
+
+    def _cmd_shield(self, on: bool) -> None:
+        """Turn the shield on or off for the learned controllers, from this step on."""
+        self.config = dataclasses.replace(self.config, shield=on)
+        self._learned = {kind: build_controller(kind, self.config, self.eta, self.lam) for kind in self._learned}
+        if self.kind in self._learned:
+            self.controller, _ = self._learned[self.kind]
+        self._publish_panel()
 
     def _cmd_eta(self, eta: float) -> None:
         self.eta = eta

@@ -3,8 +3,8 @@
 A recording file (``.npz``, read with ``allow_pickle=False``) holds one stacked array per
 Snapshot field (``step`` (T,), ``pursuer_positions`` (T, N, 2), ...), the Q-values and teleop
 targets when there were any, and a JSON document ``meta`` with the format name and version,
-the arena (its JSON), the per-step strings (outcome, evader mode, controlled agents, teleop
-agent) and `info` (controller, seed, outcome, teleop). `load_recording` gives back Frames whose
+the arena (its JSON), the per-step strings (outcome, evader mode, controlled agents, the
+pursuers a shield corrected, teleop agent) and `info` (controller, seed, outcome, teleop). `load_recording` gives back Frames whose
 Snapshots equal the recorded ones, so `dacoop replay` draws them with the live viewer's code.
 
 `recording_html` plays the frames through a private, unconnected viser server while viser's
@@ -29,7 +29,7 @@ from dacoop.viewer.scene import Frame, SceneView
 
 FORMAT = "dacoop-episode"
 VERSION = 1
-_TEXT_FIELDS = ("outcome", "evader_mode", "controlled")
+_TEXT_FIELDS = ("outcome", "evader_mode", "controlled", "corrected")
 _SCALAR_FIELDS = {"step": int, "time_s": float, "capture_distance_m": float}
 _ARRAY_FIELDS = tuple(f.name for f in fields(Snapshot)
                       if f.name not in ("arena", "virtual_obstacles", *_TEXT_FIELDS, *_SCALAR_FIELDS))
@@ -78,6 +78,7 @@ def save_recording(path: str | os.PathLike, recording: Recording) -> Path:
         "outcome": [s.outcome for s in snapshots],
         "evader_mode": [s.evader_mode for s in snapshots],
         "controlled": [list(s.controlled) for s in snapshots],
+        "corrected": [list(s.corrected) for s in snapshots],
         "teleop_agent": [f.teleop_agent for f in frames],
     }
     path = Path(path)
@@ -113,6 +114,7 @@ def load_recording(path: str | os.PathLike) -> Recording:
             outcome=meta["outcome"][t],
             evader_mode=meta["evader_mode"][t],
             controlled=tuple(meta["controlled"][t]),
+            corrected=tuple(meta["corrected"][t]) if "corrected" in meta else (),  # (older files)
             virtual_obstacles=virtual[~np.isnan(virtual[:, 0])],
             **{name: kind(arrays[name][t]) for name, kind in _SCALAR_FIELDS.items()},
             **{name: arrays[name][t] for name in _ARRAY_FIELDS},

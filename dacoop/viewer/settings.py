@@ -33,6 +33,8 @@ class ViewerConfig:
     lam: float = 0.5
     policy: str = DEFAULT_POLICY
     d3qn_policy: str = D3QN_POLICY
+    shield: bool = False
+    """Learned policies act through the safety shield (dacoop.shield)."""
     seed: int = 0
     speed: str = "1x"
     record_dir: str | None = None
