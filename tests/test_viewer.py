@@ -486,14 +486,15 @@ def test_the_shield_checkbox_turns_the_shield_on_for_the_learned_policies():
         viewer.commands.put(("pause",))
         viewer.commands.put(("shield", True))
         viewer.commands.put(("step",))
-        wait_until(lambda: viewer.env.step_count >= 1 and viewer.commands.empty(), what="a shielded step")
-        assert viewer.controller.name.endswith("+ shield (0.01 m)") and viewer.controller.shielded is not None
+        # (the thread may have stepped before the pause: wait for the step through the shield)
+        wait_until(lambda: getattr(viewer.controller, "shielded", None) is not None, what="a shielded step")
+        assert viewer.controller.name.endswith("+ shield (0.01 m)")
         viewer.commands.put(("controller", "d3qn"))
         viewer.commands.put(("controller", "apf"))
-        wait_until(lambda: viewer.commands.empty() and viewer.kind == "apf", what="the APF controller")
-        assert not viewer.gui_shield.visible  # the APF has no actions to rank
+        # The APF has no actions to rank: the checkbox goes.
+        wait_until(lambda: viewer.kind == "apf" and not viewer.gui_shield.visible, what="the APF controller")
         viewer.commands.put(("controller", "d3qn"))
-        wait_until(lambda: viewer.commands.empty() and viewer.kind == "d3qn", what="the D3QN baseline")
-        assert "shield" in viewer.controller.name and viewer.gui_shield.visible
+        wait_until(lambda: viewer.kind == "d3qn" and viewer.gui_shield.visible, what="the D3QN baseline")
+        assert "shield" in viewer.controller.name
     finally:
         viewer.close()
