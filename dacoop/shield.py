@@ -18,8 +18,8 @@ pursuer moves 0.03 m a step. So each step, for every pursuer still hunting:
 The pursuers are taken in index order, and each is checked against where the ones before it
 will go (their actions after the shield) and the ones after it would go with their greedy
 actions. So of two pursuers about to meet, the first swerves and the second, seeing that,
-keeps its way; had both been checked against the other's greedy move, both would swerve, and
-in the validation arena's 0.4 m gap they then met (11.6 % of the episodes). In training
+keeps its way, where both would swerve had each been checked against the other's greedy
+move. In training
 (``dacoop train --shield``) the exploring actions take the greedy ones' place, and the replay
 stores the actions taken.
 
