@@ -81,6 +81,12 @@ _TURNS = as_complex(heading_table()).tolist()
 """The heading action space's turns: action a rotates the heading by _TURNS[a]."""
 
 
+def _turned(h: complex, a: int) -> complex:
+    """Heading h after heading action a, of unit length (so rounding never changes its length)."""
+    turned = h * _TURNS[a]
+    return turned / abs(turned)
+
+
 @dataclass(frozen=True)
 class Snapshot:
     """Everything about the current state and the step that led to it, for viewers and logs.
@@ -203,8 +209,7 @@ class PursuitEnv:
         check_actions(listed)
         self._check_running()
         if self.action_space == "heading":
-            turned = [h * _TURNS[a] for h, a in zip(self._hs, listed)]
-            hs = [h / abs(h) for h in turned]  # (so that rounding never changes a heading's length)
+            hs = [_turned(h, a) for h, a in zip(self._hs, listed)]
             self._set_decisions([Decision(0j, 0j, 0j, h, h, False, False) for h in hs])
             return self._advance(hs, overrides, corrections)
         etas, lams = zip(*(ACTION_TABLE[a] for a in listed))
@@ -424,8 +429,7 @@ class PursuitEnv:
         (eta, lambda) of the table)."""
         n, zs = self.n, self._zs
         if self.action_space == "heading":
-            headings = np.array([[h * turn for h in self._hs] for turn in _TURNS])
-            headings /= np.abs(headings)
+            headings = np.array([[_turned(h, a) for h in self._hs] for a in range(len(_TURNS))])
         else:
             headings = np.array([
                 [d.heading for d in decide(zs[:n], self._hs, zs[n], self._zo, [eta] * n, [lam] * n, self.apf)]
