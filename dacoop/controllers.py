@@ -20,6 +20,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from dacoop.shield import ShieldParams
+
 if TYPE_CHECKING:  # (annotations only: the CLI imports this module to build its parser)
     from dacoop.env import PursuitEnv
 
@@ -74,7 +76,6 @@ class ControllerSpec:
             return ModifiedApf(self.eta, self.lam)
         if self.kind == "policy":
             from dacoop.policy import PolicyController, load_policy
-            from dacoop.shield import ShieldParams
 
             return PolicyController(load_policy(self.policy), ShieldParams() if self.shield else None)
         raise ValueError(f"unknown controller {self.kind!r}; choose one of {CONTROLLERS}")

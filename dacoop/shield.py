@@ -19,9 +19,8 @@ The pursuers are taken in index order, and each is checked against where the one
 will go (their actions after the shield) and the ones after it would go with their greedy
 actions. So of two pursuers about to meet, the first swerves and the second, seeing that,
 keeps its way, where both would swerve had each been checked against the other's greedy
-move. In training
-(``dacoop train --shield``) the exploring actions take the greedy ones' place, and the replay
-stores the actions taken.
+move. In training (``dacoop train --shield``) the exploring actions take the greedy ones'
+place, and the replay stores the actions taken.
 
     >>> result = shield_actions(q_values, env.lookahead(), env.obstacle_clearance)
     >>> env.step(result.actions, corrections=result.corrections)
