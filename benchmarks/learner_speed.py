@@ -7,7 +7,8 @@ pass for the 3 pursuers, through torch and through the numpy copy of the weights
 
 It also plays evaluation episodes (training arena, 3 pursuers) with the network acting for
 all pursuers in one batched pass, and prints environment steps per second, also with the
-safety shield (dacoop.shield) checking every action.
+safety shield (dacoop.shield) checking every action, and with the endgame planner
+(dacoop.endgame) as well.
 
     python benchmarks/learner_speed.py [--updates 2000] [--threads 1] [--eval-steps 20000] [--no-compile]
 
@@ -30,7 +31,8 @@ import torch
 from dacoop.learner import D3QNLearner
 from dacoop.observation import N_LOCAL, SLOT_SIZE, observation_size
 from dacoop.params import N_ACTIONS
-from dacoop.policy import HEAD_HIDDEN, HIDDEN, TEAMMATE_FEATURES, Policy, PolicyMetadata
+from dacoop.endgame import EndgameParams
+from dacoop.policy import HEAD_HIDDEN, HIDDEN, TEAMMATE_FEATURES, Policy, PolicyMetadata, load_policy
 from dacoop.replay import PrioritizedReplay
 from dacoop.shield import ShieldParams
 
@@ -94,14 +96,15 @@ def microseconds(fn, repeats: int) -> float:
     return best / repeats * 1e6
 
 
-def eval_steps_per_s(policy: Policy, steps: int, shield=None) -> float:
-    """Evaluation-mode steps per second with the policy acting (untrained weights: the cost is
-    the same), through the shield if one (dacoop.shield.ShieldParams) is given."""
+def eval_steps_per_s(policy: Policy, steps: int, shield=None, endgame=None) -> float:
+    """Evaluation-mode steps per second with the policy acting, through the shield if one
+    (dacoop.shield.ShieldParams) is given, and with the endgame planner if its parameters
+    (dacoop.endgame.EndgameParams) are."""
     from dacoop import PursuitEnv
     from dacoop.evaluate import episode_seed
     from dacoop.policy import PolicyController
 
-    env, controller = PursuitEnv("training", N_PURSUERS, mode="eval"), PolicyController(policy, shield)
+    env, controller = PursuitEnv("training", N_PURSUERS, mode="eval"), PolicyController(policy, shield, endgame)
     obs, _ = env.reset(seed=episode_seed(0, 0))
     episodes = 1
     start = time.perf_counter()
@@ -136,6 +139,10 @@ def main() -> None:
     print(f"eval_steps_per_s {eval_steps_per_s(Policy(learner.online, metadata), args.eval_steps):.0f}")
     shielded = eval_steps_per_s(Policy(learner.online, metadata), args.eval_steps // 4, ShieldParams())
     print(f"eval_steps_per_s_shield {shielded:.0f}")
+    # The planner works only once a pursuer has captured, which untrained weights seldom do:
+    # the shipped policy plays these episodes.
+    planned = eval_steps_per_s(load_policy("default"), args.eval_steps // 4, ShieldParams(), EndgameParams())
+    print(f"eval_steps_per_s_endgame {planned:.0f}  (the shipped policy)")
 
     indices, batch, weights = replay.sample(BATCH, 0.4, rng)
     start = time.perf_counter()

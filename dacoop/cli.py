@@ -16,10 +16,10 @@ def _arena_check(args: argparse.Namespace) -> int:
 
 
 def _eval(args: argparse.Namespace) -> int:
-    from dacoop.controllers import controller_spec
+    from dacoop.controllers import spec_from_args
     from dacoop.evaluate import EnvSpec, evaluate
 
-    controller = controller_spec(args.controller, args.eta, args.lam, args.policy, args.shield)
+    controller = spec_from_args(args)
     env = EnvSpec(arena=args.arena, n_pursuers=args.pursuers, action_space=controller.action_space())
     from dacoop.viewer.cli import live_view_from_args
 

@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from dacoop.endgame import EndgameParams
 from dacoop.shield import ShieldParams
 
 if TYPE_CHECKING:  # (annotations only: the CLI imports this module to build its parser)
@@ -57,17 +58,22 @@ class ModifiedApf:
 @dataclass(frozen=True)
 class ControllerSpec:
     """What to build: kind "apf" or "modified-apf" with eta and lam, or "policy" with a
-    checkpoint, and for a policy optionally the safety shield (dacoop.shield)."""
+    checkpoint, and for a policy optionally the safety shield (dacoop.shield) and the endgame
+    planner (dacoop.endgame, which acts through the shield)."""
 
     kind: str = "apf"
     eta: float = 0.15
     lam: float = 0.5
     policy: str = "default"
     shield: bool = False
+    endgame: bool = False
 
     def __post_init__(self):
         if self.shield and self.kind != "policy":
             raise ValueError(f"the safety shield ranks a learned policy's actions; the {self.kind} controller has none")
+        if self.endgame and self.kind != "policy":
+            raise ValueError(f"the endgame planner acts through the safety shield, for a learned policy; "
+                             f"the {self.kind} controller has none")
 
     def build(self):
         if self.kind == "apf":
@@ -77,7 +83,8 @@ class ControllerSpec:
         if self.kind == "policy":
             from dacoop.policy import PolicyController, load_policy
 
-            return PolicyController(load_policy(self.policy), ShieldParams() if self.shield else None)
+            shield = ShieldParams() if self.shield or self.endgame else None
+            return PolicyController(load_policy(self.policy), shield, EndgameParams() if self.endgame else None)
         raise ValueError(f"unknown controller {self.kind!r}; choose one of {CONTROLLERS}")
 
     def action_space(self) -> str:
@@ -90,11 +97,16 @@ class ControllerSpec:
 
 
 def controller_spec(kind: str, eta: float | None = None, lam: float | None = None,
-                    policy: str = "default", shield: bool = False) -> ControllerSpec:
+                    policy: str = "default", shield: bool = False, endgame: bool = False) -> ControllerSpec:
     """A ControllerSpec with the kind's default (eta, lambda) where none is given."""
     default_eta, default_lam = DEFAULT_PARAMETERS.get(kind, DEFAULT_PARAMETERS["apf"])
     return ControllerSpec(kind, default_eta if eta is None else eta, default_lam if lam is None else lam, policy,
-                          shield)
+                          shield, endgame)
+
+
+def spec_from_args(args, kind: str | None = None) -> ControllerSpec:
+    """The ControllerSpec that add_controller_arguments' options ask for (kind: in place of --controller)."""
+    return controller_spec(kind or args.controller, args.eta, args.lam, args.policy, args.shield, args.endgame)
 
 
 def add_controller_arguments(parser, default: str | None, default_help: str) -> None:
@@ -107,3 +119,6 @@ def add_controller_arguments(parser, default: str | None, default_help: str) -> 
     parser.add_argument("--shield", action="store_true",
                         help="a learned policy takes its best action that is safe one step ahead (dacoop.shield; "
                              "not part of DACOOP)")
+    parser.add_argument("--endgame", action="store_true",
+                        help="once the evader stands still, the pursuers still hunting follow a planned way onto "
+                             "the capture ring (dacoop.endgame; acts through the shield; not part of DACOOP)")

@@ -35,6 +35,7 @@ from dacoop import __version__
 from dacoop.observation import LAYOUT_VERSION, N_LOCAL, SLOT_SIZE
 from dacoop.params import ACTION_TABLE, N_ACTIONS, heading_table
 from dacoop.replay import atomic_file
+from dacoop.endgame import EndgameParams, EndgamePlanner
 from dacoop.shield import ShieldParams, shield_actions
 
 TEAMMATE_FEATURES = 128
@@ -286,18 +287,25 @@ class Policy:
 
 class PolicyController:
     """A policy as a pursuer controller (the interface of dacoop.controllers): one env step
-    with the greedy actions, or with a shield (dacoop.shield) the shield's; the
-    step's Q-values stay in q_values for the viewer, and which pursuers the shield turned off
-    their greedy action in shielded."""
+    with the greedy actions, or with a shield (dacoop.shield) the shield's, and with an
+    endgame (dacoop.endgame, which needs the shield) the planned headings once the evader
+    stands still. The step's Q-values stay in q_values for the viewer, which pursuers did not
+    take their greedy action in shielded, and which of those followed the plan in planned."""
 
-    def __init__(self, policy: Policy, shield: ShieldParams | None = None):
+    def __init__(self, policy: Policy, shield: ShieldParams | None = None, endgame: EndgameParams | None = None):
+        if endgame is not None and shield is None:
+            raise ValueError("the endgame planner acts through the safety shield: give a shield too")
         self.policy, self.shield = policy, shield
+        self.planner = None if endgame is None else EndgamePlanner(endgame)
         md = policy.metadata
         self.name = f"policy ({md.recipe}, {md.episodes} episodes, {md.action_space} actions)"
         if shield is not None:
             self.name += f" + shield ({shield.margin_m:g} m)"
+        if endgame is not None:
+            self.name += " + endgame"
         self.q_values: np.ndarray | None = None
         self.shielded: np.ndarray | None = None
+        self.planned: tuple[int, ...] = ()
 
     def step(self, env: Any, obs: np.ndarray, overrides: Any = None):
         if env.action_space != self.policy.metadata.action_space:
@@ -308,8 +316,10 @@ class PolicyController:
         self.q_values = self.policy.q_values(obs)
         if self.shield is None:
             return env.step(self.q_values.argmax(axis=1), overrides)
-        result = shield_actions(self.q_values, env.lookahead(), env.obstacle_clearance, self.shield)
-        self.shielded = result.shielded
+        look = env.lookahead()
+        wanted = {} if self.planner is None else self.planner.headings(look, env.arena.size_m, env.obstacle_clearance)
+        result = shield_actions(self.q_values, look, env.obstacle_clearance, self.shield, wanted=wanted)
+        self.shielded, self.planned = result.shielded, tuple(wanted)
         return env.step(result.actions, overrides, result.corrections)
 
 

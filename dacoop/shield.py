@@ -28,7 +28,7 @@ place, and the replay stores the actions taken.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -93,11 +93,15 @@ def _safe(points: np.ndarray, gap: np.ndarray, look: Lookahead, params: ShieldPa
 
 
 def shield_actions(q_values: np.ndarray, look: Lookahead, clearance: Clearance,
-                   params: ShieldParams = ShieldParams(), nominal: np.ndarray | None = None) -> ShieldResult:
+                   params: ShieldParams = ShieldParams(), nominal: np.ndarray | None = None,
+                   wanted: Mapping[int, complex] | None = None) -> ShieldResult:
     """The actions (and corrections) of the rule in the module docstring, for Q-values (N, A).
 
     nominal: the actions the pursuers would take without the shield, in place of the greedy
     ones (training's exploring actions); they stand where they are safe.
+    wanted: unit headings that a planner (dacoop.endgame) wants for some pursuers in place of
+    their actions; such a pursuer takes the safe fan heading nearest its wanted one (a
+    correction, and the wanted one itself when it is safe).
     """
     q = np.asarray(q_values, dtype=float)
     n = len(look.positions)
@@ -106,8 +110,15 @@ def shield_actions(q_values: np.ndarray, look: Lookahead, clearance: Clearance,
     moves = look.step_m * look.headings * look.active  # (A, N); a captured pursuer does not move
     targets = look.positions + moves
     mates = targets[greedy, columns]
+    wanted = {} if wanted is None else wanted
+    for i, heading in wanted.items():
+        mates[i] = look.positions[i] + look.step_m * heading
     actions, shielded, corrections = greedy.copy(), np.zeros(n, dtype=bool), {}
     for i in np.flatnonzero(look.active):
+        if i in wanted:
+            shielded[i] = True
+            corrections[int(i)], mates[i] = _fan_heading(i, wanted[i], mates, look, clearance, params)
+            continue
         points = targets[:, i]
         safe = _safe(points, _gaps(points, i, mates, look, clearance), look, params)
         if safe[greedy[i]]:
@@ -117,13 +128,18 @@ def shield_actions(q_values: np.ndarray, look: Lookahead, clearance: Clearance,
             actions[i] = np.where(safe, q[i], -np.inf).argmax()
             mates[i] = targets[actions[i], i]
             continue
-        wanted = look.headings[greedy[i], i]
-        fan = wanted * np.exp(2j * np.pi * np.arange(params.fan) / params.fan)
-        points = look.positions[i] + look.step_m * fan
-        gap = _gaps(points, i, mates, look, clearance)
-        ok = _safe(points, gap, look, params)
-        # Nearest the greedy heading: the largest cosine to it.
-        best = np.where(ok, fan.real * wanted.real + fan.imag * wanted.imag, -np.inf).argmax() if ok.any() else gap.argmax()
-        corrections[int(i)] = (float(fan[best].real), float(fan[best].imag))
-        mates[i] = points[best]
+        corrections[int(i)], mates[i] = _fan_heading(i, look.headings[greedy[i], i], mates, look, clearance, params)
     return ShieldResult(actions, corrections, shielded)
+
+
+def _fan_heading(i: int, heading: complex, mates: np.ndarray, look: Lookahead, clearance: Clearance,
+                 params: ShieldParams) -> tuple[tuple[float, float], complex]:
+    """Of the fan of headings starting at heading, the safe one nearest it (the one with
+    the most clearance when none is safe), and where it takes pursuer i."""
+    fan = heading * np.exp(2j * np.pi * np.arange(params.fan) / params.fan)
+    points = look.positions[i] + look.step_m * fan
+    gap = _gaps(points, i, mates, look, clearance)
+    ok = _safe(points, gap, look, params)
+    # Nearest the heading: the largest cosine to it.
+    best = np.where(ok, fan.real * heading.real + fan.imag * heading.imag, -np.inf).argmax() if ok.any() else gap.argmax()
+    return (float(fan[best].real), float(fan[best].imag)), points[best]

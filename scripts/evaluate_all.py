@@ -1,8 +1,8 @@
 """Every evaluation docs/results.md is made from: each controller in each arena and team size.
 
 1000 episodes each, as `dacoop eval` plays them: the learned policies with seed 1000 (episodes
-they were neither trained nor selected on), also through the safety shield (`--shield`), the
-hand-written controllers with seed 0. Writes
+they were neither trained nor selected on), also through the safety shield (`--shield`) and
+with the endgame planner (`--endgame`), the hand-written controllers with seed 0. Writes
 LABEL-ARENA-N.json, the names `dacoop report --evals` reads, and skips the files already
 there, so a stopped run picks up where it was. Usage:
 
@@ -20,13 +20,15 @@ from dacoop.evaluate import EnvSpec, evaluate
 
 TEAMS = [("training", 3), ("training", 4), ("training", 5), ("training", 6), ("validation", 3)]
 CONTROLLERS = {
-    # label: (controller, eta, lambda, policy, seed, cases, shield)
-    "policy": ("policy", None, None, "default", 1000, TEAMS, False),
-    "d3qn": ("policy", None, None, "d3qn", 1000, TEAMS, False),
-    "shield_policy": ("policy", None, None, "default", 1000, TEAMS, True),
-    "shield_d3qn": ("policy", None, None, "d3qn", 1000, TEAMS, True),
-    "modified-apf": ("modified-apf", None, None, None, 0, TEAMS, False),
-    "apf": ("apf", 0.15, 0.5, None, 0, [("training", 3), ("validation", 3)], False),
+    # label: (controller, seed, cases)
+    "policy": (controller_spec("policy", policy="default"), 1000, TEAMS),
+    "d3qn": (controller_spec("policy", policy="d3qn"), 1000, TEAMS),
+    "shield_policy": (controller_spec("policy", policy="default", shield=True), 1000, TEAMS),
+    "shield_d3qn": (controller_spec("policy", policy="d3qn", shield=True), 1000, TEAMS),
+    "endgame_policy": (controller_spec("policy", policy="default", shield=True, endgame=True), 1000, TEAMS),
+    "endgame_d3qn": (controller_spec("policy", policy="d3qn", shield=True, endgame=True), 1000, TEAMS),
+    "modified-apf": (controller_spec("modified-apf"), 0, TEAMS),
+    "apf": (controller_spec("apf", 0.15, 0.5), 0, [("training", 3), ("validation", 3)]),
 }
 
 
@@ -39,8 +41,7 @@ def main() -> None:
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     for label in args.only:
-        kind, eta, lam, policy, seed, cases, shield = CONTROLLERS[label]
-        controller = controller_spec(kind, eta, lam, policy, shield)
+        controller, seed, cases = CONTROLLERS[label]
         for arena, n in cases:
             path = args.out / f"{label}-{arena}-{n}.json"
             if path.exists():

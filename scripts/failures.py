@@ -8,9 +8,11 @@ obstacle (its nearest obstacle point was a wall, not a captured teammate) is cou
 a captured teammate is an obstacle point at its centre, so along a wall, whose surface is
 nearer, it never becomes the nearest point before the two touch.
 
-For every time-out it counts how many pursuers had captured and whether the ones still
-hunting ended within 0.5 m of the evader (stuck beside a stopped evader, as the safety
-shield's time-outs are) or farther.
+For every time-out it counts how many pursuers had captured, whether the ones still hunting
+ended within 0.5 m of the evader (stuck beside a stopped evader, as the safety shield's
+time-outs are) or farther, and whether the captured ones had left room for them on the
+capture ring (below) at the end: an evader in a corner, with its first captor across the
+diagonal, leaves none.
 
 It also says whether the team could fit where the evader stopped (at the first capture):
 the pursuers still hunting end on the capture ring (0.3 m from the evader's centre), at
@@ -29,7 +31,8 @@ from collections import Counter
 import numpy as np
 
 from dacoop import PursuitEnv
-from dacoop.controllers import add_controller_arguments, controller_spec
+from dacoop.controllers import add_controller_arguments, spec_from_args
+from dacoop.endgame import ring_capacity
 from dacoop.evaluate import episode_seed
 
 
@@ -41,7 +44,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--seed", type=int, default=1000)
     args = parser.parse_args()
-    spec = controller_spec(args.controller, args.eta, args.lam, args.policy, args.shield)
+    spec = spec_from_args(args)
     controller = spec.build()
     env = PursuitEnv(args.arena, args.pursuers, mode="eval", action_space=spec.action_space())
     outcomes, hits, cramped, stuck = Counter(), Counter(), Counter(), Counter()
@@ -62,7 +65,9 @@ def main() -> None:
         if info["outcome"] == "timeout":
             hunting = s.pursuer_positions[~s.captured]
             near = (np.linalg.norm(hunting - s.evader_position, axis=1) < 0.5).all()
-            stuck[(int(s.captured.sum()), "within 0.5 m of the evader" if near else "some farther")] += 1
+            closed = s.captured.any() and ring_room(env, s.evader_position, s.pursuer_positions[s.captured]) < env.n
+            stuck[(int(s.captured.sum()), "within 0.5 m of the evader" if near else "some farther",
+                   "the ring closed to them" if closed else "room on the ring")] += 1
         if info["outcome"] != "collision":
             continue
         gaps = np.linalg.norm(s.pursuer_positions[:, None] - s.pursuer_positions[None], axis=2) + np.diag(
@@ -82,9 +87,10 @@ def main() -> None:
     print("colliding pursuers, by what they hit, pursuers captured, and distance to the evader (0.5 m):")
     for (what, captured, where), n in sorted(hits.items(), key=lambda x: -x[1]):
         print(f"  {n:4d}  {what}, {captured} captured, {where}")
-    print("time-outs, by pursuers captured and where the ones still hunting ended:")
-    for (captured, where), n in sorted(stuck.items(), key=lambda x: -x[1]):
-        print(f"  {n:4d}  {captured} captured, {where}")
+    print("time-outs, by pursuers captured, where the ones still hunting ended, and whether the captured "
+          "ones had left them room on the capture ring:")
+    for (captured, where, room), n in sorted(stuck.items(), key=lambda x: -x[1]):
+        print(f"  {n:4d}  {captured} captured, {where}, {room}")
 
 
 def ring_room(env: PursuitEnv, evader: np.ndarray, captured: np.ndarray, step_deg: float = 0.25) -> int:
@@ -97,13 +103,7 @@ def ring_room(env: PursuitEnv, evader: np.ndarray, captured: np.ndarray, step_de
     free = env.physics.nearest_obstacles(ring)[1] >= rewards.collision_distance_m
     for teammate in captured:
         free &= np.linalg.norm(ring - teammate, axis=1) >= gap_m
-    spacing = 2.0 * np.arcsin(gap_m / (2.0 * ring_m))
-    if free.all():
-        return len(captured) + int(2.0 * np.pi // spacing)
-    # Arcs of consecutive free samples, read from just after a blocked one.
-    blocked = int(np.flatnonzero(~free)[0])
-    runs = np.diff(np.flatnonzero(np.diff(np.r_[False, np.roll(free, -blocked), False].astype(int))))[::2]
-    return len(captured) + int(sum(int(np.radians((n - 1) * step_deg) // spacing) + 1 for n in runs))
+    return len(captured) + ring_capacity(free, 2.0 * np.arcsin(gap_m / (2.0 * ring_m)))
 
 
 def _is_virtual(point: np.ndarray, virtual_obstacles: np.ndarray) -> bool:

@@ -26,7 +26,7 @@ import numpy as np
 
 import dacoop.evader
 from dacoop import PursuitEnv
-from dacoop.controllers import add_controller_arguments, controller_spec
+from dacoop.controllers import add_controller_arguments, spec_from_args
 from dacoop.evaluate import OUTCOMES, EpisodeResult, EvalResult, episode_seed, play_episode
 from dacoop.physics import Contacts, Physics
 
@@ -93,7 +93,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=1000)
     parser.add_argument("--seed", type=int, default=1000)
     args = parser.parse_args()
-    spec = controller_spec(args.controller, args.eta, args.lam, args.policy, args.shield)
+    spec = spec_from_args(args)
     controller = spec.build()
     print(f"{controller.name}, {args.arena}, {args.episodes} episodes (seed {args.seed}):")
     common = dict(mode="eval", action_space=spec.action_space())

@@ -73,11 +73,12 @@ def capture_lab():
     return parse_lab(json.dumps(data), "capture-lab", REPO / "labs")
 
 
-@pytest.mark.parametrize("shield", [False, True])
-def test_pursuers_capture_the_simulated_evader_over_the_ptys(shield):
+@pytest.mark.parametrize("shield, endgame", [(False, False), (True, False), (True, True)])
+def test_pursuers_capture_the_simulated_evader_over_the_ptys(shield, endgame):
     # The shipped DACOOP policy drives the fake robots (it captured in 4.8 s here), also through
-    # the safety shield, which reads the tracked robots' positions and the lab's obstacles.
-    spec = ControllerSpec("policy", policy="default", shield=shield)
+    # the safety shield, which reads the tracked robots' positions and the lab's obstacles, and
+    # with the endgame planner, which plans on the lab's obstacles once the evader stands still.
+    spec = ControllerSpec("policy", policy="default", shield=shield, endgame=endgame)
     report = Simulation(capture_lab(), seed=1).run(spec, max_duration_s=20.0, out=quiet())
     assert report["outcome"] == "success", format_report(report)
     assert report["duration_s"] < 10.0

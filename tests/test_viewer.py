@@ -498,3 +498,20 @@ def test_the_shield_checkbox_turns_the_shield_on_for_the_learned_policies():
         assert "shield" in viewer.controller.name
     finally:
         viewer.close()
+
+
+def test_the_endgame_checkbox_plans_through_the_shield_and_says_who_follows_the_plan():
+    viewer = Viewer(ViewerConfig(port=0, seed=3))
+    try:
+        assert viewer.gui_endgame.visible and not viewer.gui_endgame.value
+        viewer.start()
+        viewer.commands.put(("pause",))
+        viewer.commands.put(("endgame", True))
+        wait_until(lambda: viewer.controller.name.endswith("+ endgame"), what="the endgame controller")
+        assert "+ shield" in viewer.controller.name  # it acts through the shield
+        viewer.controller.planned = (2,)  # as after a step with P2 on its way in
+        assert "**endgame**: P2 on the planned way in" in viewer._panel_text()
+        viewer.commands.put(("controller", "apf"))
+        wait_until(lambda: viewer.kind == "apf" and not viewer.gui_endgame.visible, what="the APF controller")
+    finally:
+        viewer.close()

@@ -20,7 +20,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from dacoop.controllers import add_controller_arguments, controller_spec
+from dacoop.controllers import add_controller_arguments, spec_from_args
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 A3_M = (0.297, 0.420)
@@ -84,9 +84,9 @@ def add_calibrate_parser(subparsers) -> argparse.ArgumentParser:
 # --- dacoop robots -----------------------------------------------------------------------------
 
 def _controller_spec(args):
-    if args.controller is None and not args.shield:
+    if args.controller is None and not (args.shield or args.endgame):
         return None  # the loop's default: the shipped policy, APF where none ships
-    return controller_spec(args.controller or "policy", args.eta, args.lam, args.policy, args.shield)
+    return spec_from_args(args, args.controller or "policy")
 
 
 def _open_view(address):

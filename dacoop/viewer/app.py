@@ -55,7 +55,7 @@ def build_controller(kind: str, config: ViewerConfig, eta: float, lam: float):
     if kind not in CONTROLLERS:
         raise ValueError(f"unknown controller {kind!r}; choose one of {', '.join(CONTROLLERS)}")
     spec = ControllerSpec(kind="policy", policy=config.policy if kind == "policy" else config.d3qn_policy,
-                          shield=config.shield)
+                          shield=config.shield, endgame=config.endgame)
     controller, action_space = spec.build(), spec.action_space()
     wanted = "dacoop" if kind == "policy" else "heading"
     if action_space != wanted:
@@ -175,6 +175,11 @@ class Viewer:
                                                hint="the policy takes its best action that is safe one step ahead "
                                                     "(not part of DACOOP)")
             self._on_input(self.gui_shield, "shield", bool)
+            self.gui_endgame = gui.add_checkbox("Endgame planner", config.endgame, visible=not apf,
+                                                hint="once the evader stands still, the pursuers still hunting "
+                                                     "follow a planned way onto the capture ring, through the "
+                                                     "shield (not part of DACOOP)")
+            self._on_input(self.gui_endgame, "endgame", bool)
             if self.unavailable:
                 gui.add_markdown("\n\n".join(f"*{CONTROLLERS[k]} unavailable:* {reason}"
                                              for k, reason in self.unavailable.items()))
@@ -326,9 +331,12 @@ class Viewer:
         lines = [f"**{self.controller.name}** on **{self.env.arena.name}**, seed {self.seed}, "
                  f"{state} at {self.speed}  ", self.stats.summary_markdown()]
         shielded = getattr(self.controller, "shielded", None)
-        if shielded is not None and shielded.any():
-            lines.append("  \n**shield**: kept " + ", ".join(f"P{i}" for i in np.flatnonzero(shielded))
-                         + " off the greedy action")
+        planned = getattr(self.controller, "planned", ())
+        if planned:
+            lines.append("  \n**endgame**: " + ", ".join(f"P{i}" for i in planned) + " on the planned way in")
+        kept = [] if shielded is None else [i for i in np.flatnonzero(shielded) if i not in planned]
+        if kept:
+            lines.append("  \n**shield**: kept " + ", ".join(f"P{i}" for i in kept) + " off the greedy action")
         if self.teleop is not None:
             lines.append(f"  \n**teleop**: {self._agent_label(self.teleop.agent)} "
                          f"({'moving' if self.teleop.moving else 'stopped'})")
@@ -458,14 +466,21 @@ class Viewer:
         controller, action_space = self._controller(kind)
         self.kind, self.controller = kind, controller
         self.gui_eta.visible = self.gui_lam.visible = kind in ("apf", "modified-apf")
-        self.gui_shield.visible = kind not in ("apf", "modified-apf")
+        self.gui_shield.visible = self.gui_endgame.visible = kind not in ("apf", "modified-apf")
         if action_space != self.env.action_space:
             self._rebuild(self.env.arena, self.env.n, action_space)
         self._start_episode()
 
     def _cmd_shield(self, on: bool) -> None:
         """Turn the shield on or off for the learned controllers, from this step on."""
-        self.config = dataclasses.replace(self.config, shield=on)
+        self._rebuild_learned(shield=on)
+
+    def _cmd_endgame(self, on: bool) -> None:
+        """Turn the endgame planner on or off for the learned controllers, from this step on."""
+        self._rebuild_learned(endgame=on)
+
+    def _rebuild_learned(self, **changes) -> None:
+        self.config = dataclasses.replace(self.config, **changes)
         self._learned = {kind: build_controller(kind, self.config, self.eta, self.lam) for kind in self._learned}
         if self.kind in self._learned:
             self.controller, _ = self._learned[self.kind]

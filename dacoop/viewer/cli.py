@@ -55,7 +55,8 @@ def run_view(args: argparse.Namespace) -> int:
 
     apf = controller_spec(args.controller or "apf", args.eta, args.lam)
     config = ViewerConfig(arena=args.arena, n_pursuers=args.pursuers, controller=args.controller, eta=apf.eta,
-                          lam=apf.lam, policy=args.policy, d3qn_policy=args.d3qn_policy, shield=args.shield, seed=args.seed,
+                          lam=apf.lam, policy=args.policy, d3qn_policy=args.d3qn_policy, shield=args.shield,
+                          endgame=args.endgame, seed=args.seed,
                           speed=args.speed, record_dir=args.record, host=args.host, port=args.port)
     viewer = Viewer(config)
     for kind, reason in viewer.unavailable.items():

@@ -35,6 +35,9 @@ class ViewerConfig:
     d3qn_policy: str = D3QN_POLICY
     shield: bool = False
     """Learned policies act through the safety shield (dacoop.shield)."""
+    endgame: bool = False
+    """Learned policies plan the way onto the capture ring once the evader stands still
+    (dacoop.endgame; through the shield, whether or not `shield` is set)."""
     seed: int = 0
     speed: str = "1x"
     record_dir: str | None = None
