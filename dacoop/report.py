@@ -2,7 +2,8 @@
 
 Reads each run's metrics.jsonl (the greedy evaluations of its checkpoints) and the JSON
 files written by `dacoop eval --json` (named LABEL-ARENA-N.json, LABEL one of policy, d3qn,
-shield_policy, shield_d3qn (the same through the safety shield), modified). Usage:
+shield_policy, shield_d3qn (the same through the safety shield), endgame_policy, endgame_d3qn
+(through the shield with the endgame planner), modified). Usage:
 
     dacoop report --run DACOOP=runs/fast-s0 --evals runs/eval --out docs [--ablation runs/ablate/ablation.json]
 """
@@ -21,8 +22,9 @@ PAPER_CURVE_EPISODES = [1000, 2000, 3000, 4000, 5000, 6000, 7000]
 PAPER_PURSUERS = {"DACOOP": [94, 88, 93, 92], "D3QN": [93, 3, 4, 0], "modified APF": [14.6, 25, 22, 19]}
 PAPER_ARENAS = {"DACOOP": (94, 58), "D3QN": (93, 40), "modified APF": (14.6, 0)}
 SHIELDED = " + shield"
-"""Label suffix of a policy evaluated through the safety shield (not in the paper: its row
-compares with the paper's policy without one)."""
+PLANNED = " + shield + endgame"
+"""Label suffixes of a policy evaluated through the safety shield, and with the endgame
+planner as well (not in the paper: their rows compare with the paper's policy without them)."""
 
 
 def checkpoint_evals(run: Path) -> list[dict]:
@@ -140,10 +142,11 @@ def report(args: argparse.Namespace) -> int:
 
     apf = evals.get(("modified", "training", 3))
     learning_curve(runs, apf["success"]["rate"] if apf else None, out / "learning-curve.png")
-    labels = {"policy": "DACOOP", "shield_policy": f"DACOOP{SHIELDED}", "d3qn": "D3QN",
-              "shield_d3qn": f"D3QN{SHIELDED}", "modified": "modified APF"}
+    labels = {"policy": "DACOOP", "shield_policy": f"DACOOP{SHIELDED}", "endgame_policy": f"DACOOP{PLANNED}",
+              "d3qn": "D3QN", "shield_d3qn": f"D3QN{SHIELDED}", "endgame_d3qn": f"D3QN{PLANNED}",
+              "modified": "modified APF"}
     labels = {key: label for key, label in labels.items()
-              if not key.startswith("shield_") or any(k[0] == key for k in evals)}
+              if key in ("policy", "d3qn", "modified") or any(k[0] == key for k in evals)}
     pursuers = [3, 4, 5, 6]
     series = {}
     for key, label in labels.items():
@@ -162,7 +165,7 @@ def report(args: argparse.Namespace) -> int:
              "unless noted.", "", "## Training against validation arena (3 pursuers)", "",
              "| controller | arena (a) | paper | arena (b) | paper |", "|---|---|---|---|---|"]
     for key, label in labels.items():
-        pa, pb = PAPER_ARENAS[label.removesuffix(SHIELDED)]
+        pa, pb = PAPER_ARENAS[label.removesuffix(PLANNED).removesuffix(SHIELDED)]
         lines.append(f"| {label} | {pct(evals.get((key, 'training', 3)))} | {pa} % | "
                      f"{pct(evals.get((key, 'validation', 3)))} | {pb} % |")
     lines += ["", "![arenas](arenas.png)", "", "## Success against the number of pursuers (arena (a))", "",

@@ -62,4 +62,9 @@ def test_report_writes_tables_and_figures_from_real_files(tmp_path):
     assert "| DACOOP + shield | 100.0 % (51.0-100.0) | 94 % | not run | 58 % |" in text
     assert "| DACOOP + shield (ours) | 100.0 % (51.0-100.0) | not run | not run | not run |" in text
     assert "DACOOP + shield (paper)" not in text
+    assert "endgame" not in text
+    _evaluation(evals / "endgame_d3qn-validation-3.json", "d3qn + shield + endgame", "validation", 3, ["success"] * 4)
+    assert args.run(args) == 0
+    text = (out / "results.md").read_text()
+    assert "| D3QN + shield + endgame | not run | 93 % | 100.0 % (51.0-100.0) | 40 % |" in text
     assert "3 pursuers, heading actions, acting through the safety shield" in text
