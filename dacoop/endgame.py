@@ -15,7 +15,8 @@ down a wall, while the ring has room. On a grid of ``cell_m`` cells the endgame
    the ring for all the others (``ring_capacity``), so that no capture closes the ring to
    the last pursuer;
 3. computes the geodesic distance to the spots over the free cells (``distance_field``), a
-   few sweeps a step (``Wave``), so that no step waits for a whole plan;
+   few sweeps a step (``Wave``), so that no step waits for a whole plan (the pursuers keep
+   their policy's actions for the few steps until it is complete);
 4. heads each hunting pursuer towards the lowest point of that field around it
    (``descent_heading``). The shield checks these headings one step ahead like any other
    (``dacoop.shield``, ``wanted``), against walls, obstacles and the moving teammates.
@@ -58,8 +59,9 @@ class EndgameParams:
     """Points of the ring checked for spots."""
     sweeps_per_step: int = 40
     """Distance field sweeps per step (about 0.3 ms each on the training arena's grid), so no
-    step waits for a whole plan: a robot loop keeps its rate. The field reaches 40 cells
-    (0.8 m) farther each step; a pursuer it has not reached yet keeps its policy's action."""
+    step waits for a whole plan and a robot loop keeps its rate. Until the field is complete
+    (up to some 250 sweeps on the training arena: 7 steps) the pursuers keep their policy's
+    actions; a partial field is followed by nobody."""
 
     def __post_init__(self):
         for name in ("cell_m", "inset_m"):
@@ -100,15 +102,15 @@ class Wave:
     def spread(self, sweeps: int) -> bool:
         """Up to sweeps more sweeps; True once a sweep changes nothing (the field is exact)."""
         rows, cols = self.free.shape
-        for _ in range(sweeps if not self.done else 0):
+        for _ in range(sweeps):
+            if self.done:
+                break
             relaxed = self.field.copy()
             for di, dj, cost in self._steps:
                 np.minimum(relaxed, self._padded[1 + di:rows + 1 + di, 1 + dj:cols + 1 + dj] + cost, out=relaxed)
             relaxed[~self.free] = np.inf
-            if np.array_equal(relaxed, self.field):
-                self.done = True
-            else:
-                self.field[...] = relaxed
+            self.done = np.array_equal(relaxed, self.field)
+            self.field[...] = relaxed
         return self.done
 
 
@@ -197,6 +199,8 @@ class EndgamePlanner:
         if not planning:
             return {}
         field = self._plan(look)
+        if field is None:
+            return {}
         wanted = {}
         for i in np.flatnonzero(look.active):
             heading = descent_heading(field, self.params.cell_m, complex(look.positions[i]))
@@ -219,9 +223,10 @@ class EndgamePlanner:
             flat[self._built:end] = clearance(centres[self._built:end]) > p.margin_m
             self._built = end
 
-    def _plan(self, look: Lookahead) -> np.ndarray:
-        """The field for this state: made again when a pursuer captures, or when the evader or
-        a captured pursuer has moved by half a cell since (tracked robots jitter by less)."""
+    def _plan(self, look: Lookahead) -> np.ndarray | None:
+        """The field for this state once complete (None before): made again when a pursuer
+        captures, or when the evader or a captured pursuer has moved by half a cell since
+        (tracked robots jitter by less)."""
         points = np.r_[look.evader, look.positions[~look.active]]
         plan_for = self._plan_for
         if (plan_for is None or not np.array_equal(plan_for[0], look.active) or plan_for[2] != look.capture_distance_m
@@ -229,8 +234,7 @@ class EndgamePlanner:
             self._plan_for = (look.active.copy(), points, look.capture_distance_m)
             captured = points[1:]
             self._wave = Wave(self._free(self._cells, captured, look), self._spots(captured, look), self.params.cell_m)
-        self._wave.spread(self.params.sweeps_per_step)
-        return self._wave.field
+        return self._wave.field if self._wave.spread(self.params.sweeps_per_step) else None
 
     def _free(self, points: np.ndarray, captured: np.ndarray, look: Lookahead) -> np.ndarray:
         """Whether each point is in a free cell and clear of the captured teammates."""

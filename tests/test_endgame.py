@@ -125,6 +125,18 @@ def test_the_plan_goes_around_a_captured_teammate_in_the_way():
     assert abs(np.angle(heading / -1.0)) >= math.radians(25.0)
 
 
+def test_nobody_follows_a_field_still_being_worked_out():
+    # One sweep a step: the field spreads a cell a step from the ring, and the hunter, 0.5 m
+    # off it, waits for the whole field before it gets a heading: the room's far corners are
+    # about 1.26 - 0.28 = 0.98 m from the ring, 35 diagonal cell steps of 0.028 m.
+    planner = EndgamePlanner(EndgameParams(sweeps_per_step=1))
+    situation = look([0.8 + 1j, 1.8 + 1j], [False, True], evader=1.0 + 1j)
+    calls = 1
+    while not planner.headings(situation, ROOM_M, room_clearance):
+        calls += 1
+    assert 33 <= calls <= 38
+
+
 def test_the_plan_is_made_again_when_a_pursuer_captures():
     planner = EndgamePlanner()
     first = look([0.8 + 1j, 1.8 + 1j, 1.0 + 1.8j], [False, True, True], evader=1.0 + 1j)
