@@ -154,8 +154,10 @@ def descent_heading(field: np.ndarray, cell_m: float, position: complex, fan: in
 
 
 def sample_field(field: np.ndarray, cell_m: float, points: np.ndarray) -> np.ndarray:
-    """The field (values at cell centres) interpolated bilinearly at complex points; inf where
-    any of the four cells around a point is infinite or off the grid."""
+    """The field (values at cell centres) interpolated bilinearly at complex points over the
+    finite ones of the four cells around each point; inf where none is finite or the point is
+    off the grid. (Requiring all four would hide the one-cell-wide free strips that the
+    spots beside a captured teammate or a wall often are.)"""
     u, v = points.real / cell_m - 0.5, points.imag / cell_m - 0.5
     j, i = np.floor(u).astype(int), np.floor(v).astype(int)
     fu, fv = u - j, v - i
@@ -163,11 +165,14 @@ def sample_field(field: np.ndarray, cell_m: float, points: np.ndarray) -> np.nda
     inside = (i >= 0) & (i + 1 < rows) & (j >= 0) & (j + 1 < cols)
     values = np.full(points.shape, np.inf)
     i, j, fu, fv = i[inside], j[inside], fu[inside], fv[inside]
-    corners = [field[i, j], field[i, j + 1], field[i + 1, j], field[i + 1, j + 1]]
-    finite = np.isfinite(corners).all(axis=0)
-    weights = [(1 - fu) * (1 - fv), fu * (1 - fv), (1 - fu) * fv, fu * fv]
-    blend = sum(w * np.where(finite, c, 0.0) for w, c in zip(weights, corners))
-    values[inside] = np.where(finite, blend, np.inf)
+    corners = np.array([field[i, j], field[i, j + 1], field[i + 1, j], field[i + 1, j + 1]])
+    weights = np.array([(1 - fu) * (1 - fv), fu * (1 - fv), (1 - fu) * fv, fu * fv])
+    finite = np.isfinite(corners)
+    weights = np.where(finite, weights, 0.0)
+    total = weights.sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        blend = (weights * np.where(finite, corners, 0.0)).sum(axis=0) / total
+    values[inside] = np.where(finite.any(axis=0) & (total > 0.0), blend, np.inf)
     return values
 
 

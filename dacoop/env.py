@@ -443,8 +443,9 @@ class PursuitEnv:
 
     def obstacle_clearance(self, points: np.ndarray) -> np.ndarray:
         """Surface clearance (m) of a robot centred at each complex point (M,) from the nearest
-        wall or obstacle (negative when it would overlap one)."""
-        _, distances = self.physics.nearest_obstacles(as_planar(np.asarray(points, dtype=complex)))
+        wall or obstacle (negative when it would overlap one, or lies inside one or outside
+        the arena)."""
+        _, distances = self.physics.nearest_obstacles(as_planar(np.asarray(points, dtype=complex)), signed=True)
         return distances - self.world.robot_radius_m
 
     @property

@@ -177,8 +177,10 @@ class Physics:
         self.positions = np.array([(p.x, p.y) for p in positions])
         return Contacts(self._obstacle_contact, self._teammate_contact)
 
-    def nearest_obstacles(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Nearest points of the exact wall and obstacle geometry to points (M, 2), and centre distances (M,)."""
+    def nearest_obstacles(self, points: np.ndarray, signed: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """Nearest points of the exact wall and obstacle geometry to points (M, 2), and centre
+        distances (M,); signed: negative for points inside a wall (which are 1 m thick, outside
+        the arena) or an obstacle."""
         # Chipmunk's query called directly: pymunk's wrapper costs 3.5 us a call against 0.9 us,
         # and the environment makes N + 1 of them every step. The results land in one C array
         # of cpPointQueryInfo read back as floats (reading struct fields one by one from Python
@@ -192,4 +194,5 @@ class Physics:
             query(space, p, math.inf, only_obstacles, infos + k)
         table = np.frombuffer(ffi.buffer(infos), dtype=np.float64).reshape(-1, _INFO_FLOATS)[:m]
         # The distance is signed (negative inside a shape); its size is |p - point|.
-        return table[:, _INFO_POINT:_INFO_POINT + 2].copy(), np.abs(table[:, _INFO_DISTANCE])
+        distances = table[:, _INFO_DISTANCE].copy()
+        return table[:, _INFO_POINT:_INFO_POINT + 2].copy(), distances if signed else np.abs(distances)

@@ -17,7 +17,8 @@ diagonal, leaves none.
 It also says whether the team could fit where the evader stopped (at the first capture):
 the pursuers still hunting end on the capture ring (0.3 m from the evader's centre), at
 least 0.2 m from each other and from the pursuers already captured, and 0.1 m clear of
-obstacles. Usage:
+obstacles, each with --margin to spare (with none, a sliver of ring that only a robot
+touching a wall and a teammate at once could take would count as room). Usage:
 
     python scripts/failures.py --policy default --arena training --pursuers 4 --episodes 100 --seed 1000
     python scripts/failures.py --controller modified-apf --pursuers 4 --episodes 100 --seed 0
@@ -43,6 +44,9 @@ def main() -> None:
     parser.add_argument("--pursuers", type=int, default=None)
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--seed", type=int, default=1000)
+    parser.add_argument("--margin", type=float, default=0.01,
+                        help="room on the capture ring counts where a robot keeps this much (m) from obstacles "
+                             "and the others beyond contact (default 0.01, the shield's)")
     args = parser.parse_args()
     spec = spec_from_args(args)
     controller = spec.build()
@@ -56,7 +60,7 @@ def main() -> None:
             obs, _, terminated, truncated, info = controller.step(env, obs)
             if room is None and info["captured"].any():
                 s = env.snapshot()
-                room = ring_room(env, s.evader_position, s.pursuer_positions[s.captured])
+                room = ring_room(env, s.evader_position, s.pursuer_positions[s.captured], args.margin)
                 cramped[room < env.n] += 1
             if terminated or truncated:
                 break
@@ -65,7 +69,8 @@ def main() -> None:
         if info["outcome"] == "timeout":
             hunting = s.pursuer_positions[~s.captured]
             near = (np.linalg.norm(hunting - s.evader_position, axis=1) < 0.5).all()
-            closed = s.captured.any() and ring_room(env, s.evader_position, s.pursuer_positions[s.captured]) < env.n
+            closed = s.captured.any() and ring_room(env, s.evader_position, s.pursuer_positions[s.captured],
+                                                    args.margin) < env.n
             stuck[(int(s.captured.sum()), "within 0.5 m of the evader" if near else "some farther",
                    "the ring closed to them" if closed else "room on the ring")] += 1
         if info["outcome"] != "collision":
@@ -93,14 +98,16 @@ def main() -> None:
         print(f"  {n:4d}  {captured} captured, {where}, {room}")
 
 
-def ring_room(env: PursuitEnv, evader: np.ndarray, captured: np.ndarray, step_deg: float = 0.25) -> int:
+def ring_room(env: PursuitEnv, evader: np.ndarray, captured: np.ndarray, margin_m: float, step_deg: float = 0.25) -> int:
     """How many pursuers fit around the stopped evader: the captured ones, and as many more as
-    the free arcs of the capture ring hold at the teammate collision distance apart."""
+    the free arcs of the capture ring hold, each keeping margin_m from obstacles and from the
+    others beyond contact."""
     world, rewards = env.world, env.reward_params
-    ring_m, gap_m = world.capture_distance_after_first_m, rewards.teammate_collision_distance_m
+    ring_m, gap_m = world.capture_distance_after_first_m, rewards.teammate_collision_distance_m + margin_m
     angles = np.radians(np.arange(0.0, 360.0, step_deg))
     ring = evader + ring_m * np.stack([np.cos(angles), np.sin(angles)], axis=1)
-    free = env.physics.nearest_obstacles(ring)[1] >= rewards.collision_distance_m
+    # (Signed: a ring point outside the arena or inside an obstacle is no room.)
+    free = env.physics.nearest_obstacles(ring, signed=True)[1] >= rewards.collision_distance_m + margin_m
     for teammate in captured:
         free &= np.linalg.norm(ring - teammate, axis=1) >= gap_m
     return len(captured) + ring_capacity(free, 2.0 * np.arcsin(gap_m / (2.0 * ring_m)))

@@ -14,6 +14,7 @@ from dacoop.endgame import (
     descent_heading,
     distance_field,
     ring_capacity,
+    sample_field,
     spots_leaving_room,
 )
 from dacoop.evaluate import episode_seed
@@ -194,3 +195,13 @@ def test_the_endgame_finishes_episodes_the_shield_alone_lets_time_out():
     planned = ControllerSpec(kind="policy", shield=True, endgame=True).build()
     assert [play(shielded, env, k) for k in (2, 13)] == ["timeout", "timeout"]
     assert [play(planned, env, k) for k in (2, 13)] == ["success", "success"]
+
+
+def test_the_field_is_read_between_cells_from_the_finite_ones():
+    # Cell centres at 0.05 and 0.15 m; a point at their middle weighs the four cells alike, and
+    # with one of them blocked the other three share its weight: (0 + 1 + 2) / 3.
+    field = np.array([[0.0, 1.0], [2.0, np.inf]])
+    middle = np.array([0.1 + 0.1j])
+    assert sample_field(field, 0.1, middle)[0] == pytest.approx(1.0)
+    assert sample_field(np.array([[0.0, 1.0], [2.0, 3.0]]), 0.1, middle)[0] == pytest.approx(1.5)
+    assert np.isinf(sample_field(field, 0.1, np.array([0.3 + 0.1j, 0.1 - 0.2j]))).all()  # off the grid

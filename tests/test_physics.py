@@ -72,6 +72,17 @@ def test_nearest_points_are_exact():
     np.testing.assert_allclose(distance, [0.5, 0.3, 0.3, 0.4, 0.5], atol=1e-9)
 
 
+def test_signed_distances_are_negative_outside_the_arena_and_inside_obstacles():
+    w = world()
+    # 0.3 m left of the left wall's face (inside the wall's 1 m slab); the box's centre, 0.25 m
+    # inside it (from its faces y = 2 and y = 2.5); open floor, 0.5 m below the box.
+    points = np.array([[-0.3, 2.0], [1.5, 2.25], [1.5, 1.5]])
+    _, signed = w.nearest_obstacles(points, signed=True)
+    _, unsigned = w.nearest_obstacles(points)
+    np.testing.assert_allclose(signed, [-0.3, -0.25, 0.5], atol=1e-9)
+    np.testing.assert_allclose(unsigned, [0.3, 0.25, 0.5], atol=1e-9)
+
+
 def test_placed_robot_is_seen_by_queries_at_once():
     w = world(n=2, obstacles=())
     w.reset(np.array([[1.0, 1.0], [2.0, 1.0]]), np.array([3.0, 4.5]))

@@ -324,8 +324,8 @@ class RobotBackend:
         self._sense(evader_velocity, 3.0 * dt_s)
         return self._contacts()
 
-    def nearest_obstacles(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        return self.geometry.nearest_obstacles(points)
+    def nearest_obstacles(self, points: np.ndarray, signed: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        return self.geometry.nearest_obstacles(points, signed)
 
     # -- robots ----------------------------------------------------------------------------
 
