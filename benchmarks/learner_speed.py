@@ -28,10 +28,10 @@ import time
 import numpy as np
 import torch
 
+from dacoop.endgame import EndgameParams
 from dacoop.learner import D3QNLearner
 from dacoop.observation import N_LOCAL, SLOT_SIZE, observation_size
 from dacoop.params import N_ACTIONS
-from dacoop.endgame import EndgameParams
 from dacoop.policy import HEAD_HIDDEN, HIDDEN, TEAMMATE_FEATURES, Policy, PolicyMetadata, load_policy
 from dacoop.replay import PrioritizedReplay
 from dacoop.shield import ShieldParams

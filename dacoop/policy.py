@@ -32,10 +32,10 @@ import torch
 from torch import nn
 
 from dacoop import __version__
+from dacoop.endgame import EndgameParams, EndgamePlanner
 from dacoop.observation import LAYOUT_VERSION, N_LOCAL, SLOT_SIZE
 from dacoop.params import ACTION_TABLE, N_ACTIONS, heading_table
 from dacoop.replay import atomic_file
-from dacoop.endgame import EndgameParams, EndgamePlanner
 from dacoop.shield import ShieldParams, shield_actions
 
 TEAMMATE_FEATURES = 128
