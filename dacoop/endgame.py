@@ -4,9 +4,9 @@ Not part of DACOOP (the spec has no such layer; ``--endgame`` turns it on, with 
 shield). After the first capture the evader stops moving (spec section 6), so what is left
 is a static problem: each pursuer still hunting must get within the capture distance of a
 fixed point without touching anything. The potential field pulls straight at the evader,
-and the captured teammates around it are obstacle points that it cannot plan around: the
-shield's time-outs end with the last pursuer stalled outside the ring, or sliding up and
-down a wall, while the ring has room. On a grid of ``cell_m`` cells the endgame
+and the captured teammates around it are obstacle points that it cannot plan around: many
+of the shield's time-outs end with the last pursuer stalled outside a ring that has room,
+or sliding up and down a wall. On a grid of ``cell_m`` cells the endgame
 
 1. marks the *free* cells, where a robot keeps more than ``margin_m`` of clearance from
    walls, obstacles and every captured teammate;
@@ -31,15 +31,11 @@ policy's actions.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
-from dacoop.shield import Lookahead
-
-Clearance = Callable[[np.ndarray], np.ndarray]
-"""Surface clearance (m) from complex points (M,) to the nearest wall or obstacle."""
+from dacoop.shield import Clearance, Lookahead
 
 GRID_CELLS_PER_STEP = 4000
 """Cells of the clearance grid filled in per step before the first capture (about 8 ms)."""
@@ -244,8 +240,7 @@ class EndgamePlanner:
     def _free(self, points: np.ndarray, captured: np.ndarray, look: Lookahead) -> np.ndarray:
         """Whether each point is in a free cell and clear of the captured teammates."""
         p = self.params
-        i = np.floor(points.imag / p.cell_m).astype(int)
-        j = np.floor(points.real / p.cell_m).astype(int)
+        i, j = self._cell_of(points)
         rows, cols = self._clear.shape
         inside = (i >= 0) & (i < rows) & (j >= 0) & (j < cols)
         free = np.zeros(points.shape, dtype=bool)
@@ -264,5 +259,10 @@ class EndgamePlanner:
         gap = 2.0 * look.robot_radius_m + 2.0 * p.margin_m
         spots = ring[spots_leaving_room(ring, self._free(ring, captured, look), int(look.active.sum()) - 1, gap)]
         cells = np.zeros(self._cells.shape, dtype=bool)
-        cells[np.floor(spots.imag / p.cell_m).astype(int), np.floor(spots.real / p.cell_m).astype(int)] = True
+        cells[self._cell_of(spots)] = True
         return cells
+
+    def _cell_of(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(row, column) of the grid cell holding each complex point (off the grid for points outside it)."""
+        return (np.floor(points.imag / self.params.cell_m).astype(int),
+                np.floor(points.real / self.params.cell_m).astype(int))

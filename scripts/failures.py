@@ -98,7 +98,8 @@ def main() -> None:
         print(f"  {n:4d}  {captured} captured, {where}, {room}")
 
 
-def ring_room(env: PursuitEnv, evader: np.ndarray, captured: np.ndarray, margin_m: float, step_deg: float = 0.25) -> int:
+def ring_room(env: PursuitEnv, evader: np.ndarray, captured: np.ndarray, margin_m: float,
+              step_deg: float = 0.25) -> int:
     """How many pursuers fit around the stopped evader: the captured ones, and as many more as
     the free arcs of the capture ring hold, each keeping margin_m from obstacles and from the
     others beyond contact."""
