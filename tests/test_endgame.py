@@ -22,6 +22,8 @@ from dacoop.shield import Lookahead, ShieldParams, shield_actions
 
 R = 0.1
 ROOM_M = (2.0, 2.0)
+WHOLE_FIELD = EndgameParams(sweeps_per_step=1000)
+"""Enough sweeps that one call completes the room's field (about 35 are needed)."""
 
 
 def room_clearance(points):
@@ -107,7 +109,7 @@ def test_no_plan_before_the_first_capture():
 
 def test_with_the_way_open_the_plan_heads_straight_for_the_ring():
     # Captured teammate west of the evader, the hunter 0.8 m east: nothing between them.
-    planner = EndgamePlanner()
+    planner = EndgamePlanner(WHOLE_FIELD)
     situation = look([0.8 + 1j, 1.8 + 1j], [False, True], evader=1.0 + 1j)
     wanted = planner.headings(situation, ROOM_M, room_clearance)
     assert wanted.keys() == {1}
@@ -120,7 +122,7 @@ def test_the_plan_goes_around_a_captured_teammate_in_the_way():
     # line, at asin(0.22 / 0.35) = 39 degrees for the exact tangent (the grid's 8-neighbour
     # distances and a look 0.05 m ahead make it less, and the turn grows on the way), to go
     # round it: the field, pulled straight at the evader, would run the hunter into it.
-    planner = EndgamePlanner()
+    planner = EndgamePlanner(WHOLE_FIELD)
     situation = look([1.2 + 1j, 1.55 + 1j], [False, True], evader=1.0 + 1j)
     heading = planner.headings(situation, ROOM_M, room_clearance)[1]
     assert abs(np.angle(heading / -1.0)) >= math.radians(25.0)
@@ -139,7 +141,7 @@ def test_nobody_follows_a_field_still_being_worked_out():
 
 
 def test_the_plan_is_made_again_when_a_pursuer_captures():
-    planner = EndgamePlanner()
+    planner = EndgamePlanner(WHOLE_FIELD)
     first = look([0.8 + 1j, 1.8 + 1j, 1.0 + 1.8j], [False, True, True], evader=1.0 + 1j)
     planner.headings(first, ROOM_M, room_clearance)
     before = planner._wave.field.copy()
