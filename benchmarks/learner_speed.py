@@ -8,7 +8,7 @@ pass for the 3 pursuers, through torch and through the numpy copy of the weights
 It also plays evaluation episodes (training arena, 3 pursuers) with the network acting for
 all pursuers in one batched pass, and prints environment steps per second, also with the
 safety shield (dacoop.shield) checking every action, and with the endgame planner
-(dacoop.endgame) as well.
+(dacoop.endgame) as well, and the cost of one sweep of the planner's distance field.
 
     python benchmarks/learner_speed.py [--updates 2000] [--threads 1] [--eval-steps 20000] [--no-compile]
 
@@ -116,6 +116,18 @@ def eval_steps_per_s(policy: Policy, steps: int, shield=None, endgame=None) -> f
     return steps / (time.perf_counter() - start)
 
 
+def endgame_sweep_us() -> float:
+    """One sweep of the endgame planner's distance field over the training arena's 2 cm grid
+    (180 x 250 cells), from one goal cell: each sweep does the same array work."""
+    from dacoop.endgame import Wave
+
+    cell_m = EndgameParams().cell_m
+    free = np.ones((round(5.0 / cell_m), round(3.6 / cell_m)), dtype=bool)
+    goals = np.zeros_like(free)
+    goals[-1, free.shape[1] // 2] = True
+    return microseconds(lambda: Wave(free, goals, cell_m).spread(20), 10) / 20
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--updates", type=int, default=2000, help="timed updates")
@@ -143,6 +155,7 @@ def main() -> None:
     # the shipped policy plays these episodes.
     planned = eval_steps_per_s(load_policy("default"), args.eval_steps // 4, ShieldParams(), EndgameParams())
     print(f"eval_steps_per_s_endgame {planned:.0f}  (the shipped policy)")
+    print(f"endgame_sweep_us {endgame_sweep_us():.1f}  (one sweep of the distance field, training arena grid)")
 
     indices, batch, weights = replay.sample(BATCH, 0.4, rng)
     start = time.perf_counter()
