@@ -40,7 +40,7 @@ def _train(args: argparse.Namespace) -> int:
     from dacoop.train import RECIPES, TrainConfig, train
 
     overrides = (("episodes", args.episodes), ("updates_per_step", args.updates_per_step),
-                 ("epsilon_start", args.epsilon_start))
+                 ("epsilon_start", args.epsilon_start), ("lr", args.lr), ("lr_end", args.lr_end))
     changes = {k: v for k, v in overrides if v is not None}
     if args.resume:
         config = TrainConfig.from_dict(json.loads((Path(args.resume) / "config.json").read_text()))
@@ -51,13 +51,23 @@ def _train(args: argparse.Namespace) -> int:
         config = TrainConfig(out=args.out, arena=args.arena, n_pursuers=args.pursuers,
                              action_space=args.action_space, seed=args.seed,
                              recipe=dataclasses.replace(RECIPES[args.recipe], **changes),
-                             teams=tuple(args.teams or ()), init=args.init, shield=args.shield)
+                             teams=tuple(args.teams or ()), init=args.init, shield=args.shield,
+                             checkpoint_every=args.checkpoint_every)
     from dacoop.viewer.cli import live_view_from_args
 
     view = live_view_from_args(args)
     run = train(config, resume=bool(args.resume), progress=not args.quiet, view=view, compile=not args.no_compile,
                 threads=args.threads)
     print(f"run finished: {run}")
+    return 0
+
+
+def _average(args: argparse.Namespace) -> int:
+    from dacoop.policy import average_policies, save_checkpoint
+
+    policy = average_policies(args.checkpoints)
+    save_checkpoint(args.out, policy.network, policy.metadata)
+    print(f"wrote {args.out}: {policy.metadata.recipe}")
     return 0
 
 
@@ -111,6 +121,11 @@ def build_parser() -> argparse.ArgumentParser:
                     help="override the recipe's updates per step of all environments (also with --resume)")
     tr.add_argument("--epsilon-start", type=float,
                     help="override the recipe's first epsilon (lower it to fine-tune with --init)")
+    tr.add_argument("--lr", type=float, help="override the recipe's learning rate (Adam)")
+    tr.add_argument("--lr-end", type=float,
+                    help="decay the learning rate linearly to this over the training episodes")
+    tr.add_argument("--checkpoint-every", type=int, default=500,
+                    help="episodes between checkpoints (each evaluated greedily as training goes)")
     tr.add_argument("--teams", type=_team_sizes, metavar="N,N,...",
                     help="train for several team sizes: the environments get these sizes in turn "
                          "(e.g. 3,4,5,6; checkpoints are evaluated with --pursuers)")
@@ -128,6 +143,11 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--no-compile", action="store_true",
                     help="do not torch.compile the learner's update (which needs a C++ compiler)")
     tr.set_defaults(run=_train)
+
+    av = sub.add_parser("average", help="average the weights of checkpoints (late ones of one run) into one")
+    av.add_argument("checkpoints", nargs="+", help="checkpoint files of one action space")
+    av.add_argument("--out", required=True, help="the averaged checkpoint to write")
+    av.set_defaults(run=_average)
 
     add_report_parser(sub)
     add_robots_parser(sub)

@@ -337,6 +337,11 @@ class D3QNLearner:
                 self._target_flat.copy_(self._flat)
         return td, loss
 
+    def set_learning_rate(self, lr: float) -> None:
+        """The rate of Adam's next steps, for a schedule; `lr` stays the rate the learner was
+        made with, which a resumed state must match."""
+        self._adam.lr = lr
+
     def state_dict(self) -> dict[str, Any]:
         """Everything needed to resume: both networks, Adam's moments, counters, settings."""
         return {

@@ -378,6 +378,32 @@ def check_fits(metadata: PolicyMetadata, source: str, expect: str | None = None)
         )
 
 
+def average_policies(paths: list[str | os.PathLike]) -> Policy:
+    """One policy whose weights are the mean of the checkpoints' (all of one action space).
+
+    Late checkpoints of one run, trained with a small learning rate, lie close together;
+    their mean acts at least as well as the best of them and spares picking one whose
+    success is a point of luck. The metadata is the latest checkpoint's, with the averaging
+    in its recipe and no measured success.
+    """
+    if not paths:
+        raise ValueError("give at least one checkpoint to average")
+    policies = [load_policy(path) for path in paths]
+    first = policies[0].metadata
+    for path, policy in zip(paths, policies):
+        if policy.metadata.action_space != first.action_space:
+            raise CheckpointMismatch(f"{path}: action space is {policy.metadata.action_space!r}, "
+                                     f"{paths[0]} has {first.action_space!r}: they cannot be averaged")
+    states = [policy.network.state_dict() for policy in policies]
+    network = QNetwork(first.n_actions)
+    network.load_state_dict({name: torch.stack([state[name] for state in states]).mean(dim=0) for name in states[0]})
+    network.eval()
+    episodes = sorted(policy.metadata.episodes for policy in policies)
+    last = max(policies, key=lambda policy: policy.metadata.episodes).metadata
+    recipe = f"{last.recipe}, mean of {len(policies)} checkpoints (episodes {episodes[0]}-{episodes[-1]})"
+    return Policy(network, PolicyMetadata.create(last.action_space, last.arena, last.n_pursuers, recipe, last.episodes))
+
+
 SHIPPED_POLICIES = {"default": "dacoop.pt", "d3qn": "d3qn.pt"}
 """Names of the checkpoints in the package (dacoop/policies/)."""
 

@@ -11,19 +11,21 @@ then episodes. Two recipes:
   four environments instead of 1000 per episode, 3-step returns, epsilon decayed over the
   first 1500 of 6000 episodes. docs/results.md measures which of these choices matter.
 
-Either recipe can start from a trained policy's weights (``TrainConfig.init``, to fine-tune
-it) and train for several team sizes at once (``TrainConfig.teams``: each environment keeps
-one size, and each size has its own replay, since a team's observations are as wide as it
-is; each update draws its batch from one of them, in proportion to what they hold).
+Either recipe can start from a trained policy's weights (``TrainConfig.init``), to
+fine-tune it, usually with a lower epsilon and a learning rate that ``Recipe.lr_end``
+lowers as it goes; and either can train for several team sizes at once
+(``TrainConfig.teams``: each environment keeps one size, and each size has its own replay,
+since a team's observations are as wide as it is; each update draws its batch from one of
+them, in proportion to what they hold).
 
 A run folder holds ``config.json`` (everything needed to rerun it), ``metrics.jsonl`` (one
 line per episode, plus one per evaluation; the same as TensorBoard scalars in ``tensorboard/``
 when TensorBoard is installed), ``checkpoints/epNNNNNN.pt`` (policy files every
-500 episodes, each evaluated greedily as training goes), ``best.pt``, and ``state/`` (what
-``--resume`` needs). The resume state is written atomically every ``state_every`` episodes at
-a point where no episode is in flight (environments that finish wait for the others), so a
-resumed run continues exactly as the uninterrupted one would have: a kill loses the
-episodes since the last state save, never the run.
+``checkpoint_every`` episodes, each evaluated greedily as training goes), ``best.pt``, and
+``state/`` (what ``--resume`` needs). The resume state is written atomically every
+``state_every`` episodes at a point where no episode is in flight (environments that
+finish wait for the others), so a resumed run continues exactly as the uninterrupted one
+would have: a kill loses the episodes since the last state save, never the run.
 """
 
 from __future__ import annotations
@@ -75,6 +77,9 @@ class Recipe:
     epsilon_end: float = 0.01
     batch_size: int = 128
     lr: float = 3e-4
+    lr_end: float | None = None
+    """If set, the learning rate goes linearly from lr to this over the training episodes
+    (to settle a policy that swings from checkpoint to checkpoint); None: lr throughout."""
     gamma: float = 0.99
     target_every: int = 200
     alpha: float = 0.6
@@ -194,9 +199,10 @@ def linear(start: float, end: float, fraction: float) -> float:
     return start + (end - start) * min(1.0, max(0.0, fraction))
 
 
-def _metadata(config: TrainConfig, episodes: int, success: float | None) -> PolicyMetadata:
+def _metadata(config: TrainConfig, state: _State, success: float | None) -> PolicyMetadata:
+    """A checkpoint's metadata; its episodes count the starting policy's too."""
     return PolicyMetadata.create(config.action_space, config.arena, config.n_pursuers,
-                                 config.recipe.name, episodes, success)
+                                 config.recipe.name, state.prior_episodes + state.episodes, success)
 
 
 def evaluate_policy(policy: Policy, config: TrainConfig, episodes: int, seed: int) -> dict:
@@ -219,17 +225,20 @@ class _State:
         self.update_credit = 0.0
         self.best_success = -1.0
         self.wall_s = 0.0
+        self.prior_episodes = 0
+        """Training episodes behind the starting policy (TrainConfig.init), for the metadata."""
 
     def to_dict(self) -> dict:
         return {"episodes": self.episodes, "env_steps": self.env_steps, "rng": self.rng.bit_generator.state,
                 "reward_std": vars(self.reward_std), "update_credit": self.update_credit,
-                "best_success": self.best_success, "wall_s": self.wall_s}
+                "best_success": self.best_success, "wall_s": self.wall_s, "prior_episodes": self.prior_episodes}
 
     def load(self, data: dict) -> None:
         self.episodes, self.env_steps = data["episodes"], data["env_steps"]
         self.rng.bit_generator.state = data["rng"]
         vars(self.reward_std).update(data["reward_std"])
         self.update_credit, self.best_success, self.wall_s = data["update_credit"], data["best_success"], data["wall_s"]
+        self.prior_episodes = data.get("prior_episodes", 0)  # (absent from states saved before it)
 
 
 def _replay_file(width: int, widths: list[int]) -> str:
@@ -262,6 +271,8 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
     """
     if threads < 1:
         raise ValueError(f"threads must be at least 1, got {threads}")
+    if config.checkpoint_every < 1:
+        raise ValueError(f"checkpoint_every must be at least 1, got {config.checkpoint_every}")
     recipe = config.recipe
     _check_overrides(recipe)
     run = Path(config.out)
@@ -274,7 +285,7 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
             for size in config.team_sizes()]
     resuming = resume and (run / "state" / "loop.json").exists()
     # (A resumed run's weights come from its state, not from config.init.)
-    network = load_policy(config.init, expect=config.action_space).network if config.init and not resuming else None
+    init = load_policy(config.init, expect=config.action_space) if config.init and not resuming else None
     changes: dict = {}
     if resume:
         saved = TrainConfig.from_dict(json.loads((run / "config.json").read_text()))
@@ -287,17 +298,19 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
         (run / "checkpoints").mkdir(parents=True, exist_ok=True)
         (run / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
 
-    learner = D3QNLearner(network, lr=recipe.lr, gamma=recipe.gamma, target_every=recipe.target_every,
-                          n_step=recipe.n_step, compile=compile)
+    learner = D3QNLearner(init.network if init else None, lr=recipe.lr, gamma=recipe.gamma,
+                          target_every=recipe.target_every, n_step=recipe.n_step, compile=compile)
     # One replay per observation width (team size), sharing the recipe's capacity.
     widths = sorted({env.observation_size for env in envs})
     replays = {w: PrioritizedReplay(w, recipe.replay_capacity // len(widths), alpha=recipe.alpha) for w in widths}
     state = _State(config.seed)
+    if init:
+        state.prior_episodes = init.metadata.episodes
     if resuming:
         state.load(json.loads((run / "state" / "loop.json").read_text()))
         learner.load_state_dict(torch.load(run / "state" / "learner.pt", weights_only=False))
         replays = {w: PrioritizedReplay.load(run / "state" / _replay_file(w, widths)) for w in widths}
-    policy = Policy(learner.online, _metadata(config, state.episodes, None))
+    policy = Policy(learner.online, _metadata(config, state, None))
     nstep = NStep(recipe.n_step, recipe.gamma)
     metrics = _Metrics(run, state.episodes)
     if changes:
@@ -314,6 +327,8 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
     def learn(count: int) -> None:
         nonlocal loss
         beta = linear(recipe.beta_start, recipe.beta_end, state.episodes / recipe.episodes)
+        if recipe.lr_end is not None:
+            learner.set_learning_rate(linear(recipe.lr, recipe.lr_end, state.episodes / recipe.episodes))
         refreshes = learner.updates // ACT_REFRESH_UPDATES
         for _ in range(count):
             replay = replays[widths[0]]
@@ -415,7 +430,7 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
         # A resumed run acts with the saved weights, so the uninterrupted one must too.
         policy.refresh()
         _save_state(run, state, learner, replays)
-    save_checkpoint(run / "last.pt", learner.online, _metadata(config, state.episodes, None))
+    save_checkpoint(run / "last.pt", learner.online, _metadata(config, state, None))
     bar.close()
     metrics.close()
     return run
@@ -429,6 +444,9 @@ def _check_overrides(recipe: Recipe) -> None:
         raise ValueError(f"updates_per_step must be at least 0, got {recipe.updates_per_step}")
     if not 0.0 <= recipe.epsilon_start <= 1.0:
         raise ValueError(f"epsilon_start must be between 0 and 1, got {recipe.epsilon_start}")
+    for name, value in (("lr", recipe.lr), ("lr_end", recipe.lr_end)):
+        if value is not None and not value > 0.0:
+            raise ValueError(f"{name} must be above 0, got {value}")
 
 
 EXTENSIBLE = ("episodes", "updates_per_step")
@@ -454,13 +472,13 @@ def _checkpoint(run: Path, config: TrainConfig, policy: Policy, state: _State, m
     result = evaluate_policy(policy, config, config.eval_episodes, 1_000_000 + config.seed) if config.eval_episodes else {}
     success = result.get("success")
     path = run / "checkpoints" / f"ep{state.episodes:06d}.pt"
-    save_checkpoint(path, policy.network, _metadata(config, state.episodes, success))
+    save_checkpoint(path, policy.network, _metadata(config, state, success))
     metrics.write({"checkpoint": path.name, "episode": state.episodes, "eval": result,
                    "wall_s": round(state.wall_s, 1)})
     metrics.flush()
     if success is not None and success > state.best_success:
         state.best_success = success
-        save_checkpoint(run / "best.pt", policy.network, _metadata(config, state.episodes, success))
+        save_checkpoint(run / "best.pt", policy.network, _metadata(config, state, success))
 
 
 class _Metrics:

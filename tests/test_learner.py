@@ -96,6 +96,18 @@ def test_updates_match_torch_adam_and_autograd():
         torch.testing.assert_close(ours, theirs, atol=1e-6, rtol=1e-5, msg=name)
 
 
+def test_a_new_learning_rate_sets_the_size_of_adams_next_step():
+    # Adam's first step moves every weight by lr * g / (|g| + eps): by lr wherever |g| >> eps.
+    torch.manual_seed(2)
+    learner = D3QNLearner(lr=3e-4)
+    learner.set_learning_rate(1e-3)
+    before = [p.detach().clone() for p in learner.online.parameters()]
+    learner.update(*random_batch(np.random.default_rng(2)))
+    moved = torch.cat([(p.detach() - b).abs().flatten() for p, b in zip(learner.online.parameters(), before)])
+    assert moved.max().item() == pytest.approx(1e-3, rel=1e-3)
+    assert learner.lr == 3e-4  # the rate it was made with, which a resumed state must match
+
+
 def test_target_network_is_copied_every_target_every_updates():
     learner = D3QNLearner(target_every=3)
     start = copy.deepcopy(learner.online.state_dict())

@@ -20,6 +20,7 @@ from dacoop.policy import (
     PolicyMetadata,
     QNetwork,
     action_table,
+    average_policies,
     dueling_combine,
     load_policy,
     read_metadata,
@@ -200,6 +201,42 @@ def test_a_failed_save_leaves_the_old_checkpoint(tmp_path, monkeypatch):
     monkeypatch.undo()
     assert [p.name for p in tmp_path.iterdir()] == ["ckpt.pt"]
     torch.testing.assert_close(load_policy(path).network.trunk.weight, random_network(0).trunk.weight)
+
+
+def test_averaged_weights_are_the_mean_and_say_so(tmp_path):
+    paths = []
+    for k, (value, episodes) in enumerate(((1.0, 1500), (3.0, 2000), (5.0, 1000))):
+        net = random_network()
+        with torch.no_grad():
+            for p in net.parameters():
+                p.fill_(value)
+        paths.append(tmp_path / f"ep{k}.pt")
+        save_checkpoint(paths[-1], net, dataclasses.replace(metadata(), episodes=episodes))
+    policy = average_policies(paths)
+    assert all(torch.equal(p, torch.full_like(p, 3.0)) for p in policy.network.parameters())
+    md = policy.metadata
+    assert (md.episodes, md.success_rate, md.action_space) == (2000, None, "dacoop")
+    assert md.recipe == "test, mean of 3 checkpoints (episodes 1000-2000)"
+
+
+def test_averaging_two_action_spaces_is_refused(tmp_path):
+    save_checkpoint(tmp_path / "a.pt", random_network(), metadata("dacoop"))
+    save_checkpoint(tmp_path / "b.pt", random_network(), metadata("heading"))
+    with pytest.raises(CheckpointMismatch, match=r"b.pt: action space is 'heading', .*a.pt has 'dacoop'"):
+        average_policies([tmp_path / "a.pt", tmp_path / "b.pt"])
+
+
+def test_average_command_writes_a_checkpoint_that_loads(tmp_path, capsys):
+    from dacoop.cli import main
+
+    for seed in (0, 1):
+        save_checkpoint(tmp_path / f"{seed}.pt", random_network(seed), metadata())
+    assert main(["average", str(tmp_path / "0.pt"), str(tmp_path / "1.pt"), "--out", str(tmp_path / "mean.pt")]) == 0
+    assert "mean of 2 checkpoints" in capsys.readouterr().out
+    mean = load_policy(tmp_path / "mean.pt").network.trunk.weight
+    torch.testing.assert_close(mean, (random_network(0).trunk.weight + random_network(1).trunk.weight) / 2)
+    assert main(["average", str(tmp_path / "none.pt"), "--out", str(tmp_path / "x.pt")]) == 1
+    assert "none.pt: no such checkpoint" in capsys.readouterr().err
 
 
 def save_with(tmp_path, net: QNetwork, md: PolicyMetadata) -> Path:

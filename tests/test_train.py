@@ -188,6 +188,8 @@ def test_mixed_teams_keep_one_replay_per_team_size_and_resume_exactly(tmp_path):
     ({"recipe": dataclasses.replace(TINY, epsilon_start=1.5)}, ValueError,
      "epsilon_start must be between 0 and 1, got 1.5"),
     ({"recipe": dataclasses.replace(TINY, episodes=0)}, ValueError, "episodes must be at least 1, got 0"),
+    ({"recipe": dataclasses.replace(TINY, lr_end=0.0)}, ValueError, "lr_end must be above 0, got 0.0"),
+    ({"checkpoint_every": 0}, ValueError, "checkpoint_every must be at least 1, got 0"),
 ])
 def test_bad_settings_are_refused_before_anything_is_written(tmp_path, change, error, message):
     config = dataclasses.replace(_config(tmp_path / "run"), **change)
@@ -197,7 +199,7 @@ def test_bad_settings_are_refused_before_anything_is_written(tmp_path, change, e
 
 
 def test_init_starts_both_networks_from_the_policy(tmp_path):
-    from dacoop.policy import load_policy
+    from dacoop.policy import load_policy, read_metadata
 
     # No update is made (learning never starts), so the run ends with the weights it began with.
     recipe = dataclasses.replace(TINY, episodes=2, learning_starts=10**9)
@@ -207,14 +209,34 @@ def test_init_starts_both_networks_from_the_policy(tmp_path):
     learner = torch.load(run / "state" / "learner.pt", weights_only=False)
     for weights in (_weights(run / "last.pt"), learner["online"], learner["target"]):
         assert all(torch.equal(weights[k], shipped[k]) for k in shipped)
+    # Its checkpoints count the shipped policy's episodes as well as its own.
+    assert read_metadata(run / "last.pt").episodes == load_policy("default").metadata.episodes + 2
+
+
+def test_the_learning_rate_falls_linearly_over_the_episodes(tmp_path):
+    from unittest import mock
+
+    from dacoop.learner import D3QNLearner
+
+    recipe = dataclasses.replace(TINY, lr=1e-3, lr_end=2e-4)
+    with mock.patch.object(D3QNLearner, "set_learning_rate", autospec=True,
+                           side_effect=D3QNLearner.set_learning_rate) as set_lr:
+        train(dataclasses.replace(_config(tmp_path / "run"), recipe=recipe), progress=False, compile=False)
+    rates = [call.args[1] for call in set_lr.call_args_list]
+    # Set before each burst of updates, at episodes k of 8: 1e-3 - 1e-4 k.
+    assert rates and rates == sorted(rates, reverse=True)
+    assert all(any(rate == pytest.approx(1e-3 - 1e-4 * k) for k in range(9)) for rate in rates)
+    assert rates[-1] < 1e-3
 
 
 def test_train_command_reads_team_sizes_and_names_a_bad_one(capsys):
     from dacoop.cli import build_parser
 
     args = build_parser().parse_args(["train", "--teams", "3,4,5,6", "--init", "default", "--epsilon-start", "0.1",
+                                      "--lr", "1e-4", "--lr-end", "1e-5", "--checkpoint-every", "250",
                                       "--out", "runs/x"])
     assert (args.teams, args.init, args.epsilon_start) == ((3, 4, 5, 6), "default", 0.1)
+    assert (args.lr, args.lr_end, args.checkpoint_every) == (1e-4, 1e-5, 250)
     for bad, reason in (("3,x", "integers separated by commas, got '3,x'"), ("3,0", "at least 1, got '3,0'")):
         with pytest.raises(SystemExit):
             build_parser().parse_args(["train", "--teams", bad])
