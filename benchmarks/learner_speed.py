@@ -5,10 +5,12 @@ a full replay of 1e6 three-pursuer transitions (width 9), forward and backward t
 online and target networks, an Adam step, and the priority update. Acting is one forward
 pass for the 3 pursuers, through torch and through the numpy copy of the weights.
 
-It also plays evaluation episodes (training arena, 3 pursuers) with the network acting for
-all pursuers in one batched pass, and prints environment steps per second, also with the
-safety shield (dacoop.shield) checking every action, and with the endgame planner
-(dacoop.endgame) as well, and the cost of one sweep of the planner's distance field.
+It also plays evaluation episodes (training arena, 3 pursuers) with the shipped policy's
+network acting for all pursuers in one batched pass, and prints environment steps per
+second, also with the safety shield (dacoop.shield) checking every action, and with the
+endgame planner (dacoop.endgame) as well, and the cost of one sweep of the planner's
+distance field. The episodes are those an evaluation plays: untrained weights would
+collide within a few dozen steps, and time resets more than steps.
 
     python benchmarks/learner_speed.py [--updates 2000] [--threads 1] [--eval-steps 20000] [--no-compile]
 
@@ -148,13 +150,11 @@ def main() -> None:
         policy = Policy(learner.online, metadata, backend)
         print(f"act_us_{backend} {microseconds(lambda: policy.act(obs3), 2000):.1f}")
 
-    print(f"eval_steps_per_s {eval_steps_per_s(Policy(learner.online, metadata), args.eval_steps):.0f}")
-    shielded = eval_steps_per_s(Policy(learner.online, metadata), args.eval_steps // 4, ShieldParams())
-    print(f"eval_steps_per_s_shield {shielded:.0f}")
-    # The planner works only once a pursuer has captured, which untrained weights seldom do:
-    # the shipped policy plays these episodes.
-    planned = eval_steps_per_s(load_policy("default"), args.eval_steps // 4, ShieldParams(), EndgameParams())
-    print(f"eval_steps_per_s_endgame {planned:.0f}  (the shipped policy)")
+    shipped = load_policy("default")
+    print(f"eval_steps_per_s {eval_steps_per_s(shipped, args.eval_steps):.0f}")
+    print(f"eval_steps_per_s_shield {eval_steps_per_s(shipped, args.eval_steps // 4, ShieldParams()):.0f}")
+    planned = eval_steps_per_s(shipped, args.eval_steps // 4, ShieldParams(), EndgameParams())
+    print(f"eval_steps_per_s_endgame {planned:.0f}")
     print(f"endgame_sweep_us {endgame_sweep_us():.1f}  (one sweep of the distance field, training arena grid)")
 
     indices, batch, weights = replay.sample(BATCH, 0.4, rng)
