@@ -75,7 +75,9 @@ class ControllerSpec:
             raise ValueError(f"the endgame planner acts through the safety shield, for a learned policy; "
                              f"the {self.kind} controller has none")
 
-    def build(self):
+    def build(self, shield: ShieldParams = ShieldParams(), endgame: EndgameParams = EndgameParams()):
+        """The controller, with these settings for the shield and the endgame planner where
+        the spec asks for them (the robot loop tunes them to real robots)."""
         if self.kind == "apf":
             return FixedApf(self.eta, self.lam)
         if self.kind == "modified-apf":
@@ -83,8 +85,8 @@ class ControllerSpec:
         if self.kind == "policy":
             from dacoop.policy import PolicyController, load_policy
 
-            shield = ShieldParams() if self.shield or self.endgame else None
-            return PolicyController(load_policy(self.policy), shield, EndgameParams() if self.endgame else None)
+            return PolicyController(load_policy(self.policy), shield if self.shield or self.endgame else None,
+                                    endgame if self.endgame else None)
         raise ValueError(f"unknown controller {self.kind!r}; choose one of {CONTROLLERS}")
 
     def action_space(self) -> str:

@@ -31,6 +31,7 @@ policy's actions.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -39,6 +40,8 @@ from dacoop.shield import Clearance, Lookahead
 
 GRID_CELLS_PER_STEP = 4000
 """Cells of the clearance grid filled in per step before the first capture (about 8 ms)."""
+GRID_SLICE_CELLS = 500
+"""Cells filled in at a time when a step's work is bounded by time (step_budget_s)."""
 
 _NEIGHBOURS = [(di, dj) for di in (-1, 0, 1) for dj in (-1, 0, 1) if di or dj]
 
@@ -55,9 +58,15 @@ class EndgameParams:
     """Points of the ring checked for spots."""
     sweeps_per_step: int = 40
     """Distance field sweeps per step (about 0.3 ms each on the training arena's grid), so no
-    step waits for a whole plan and a robot loop keeps its rate. Until the field is complete
-    (up to some 250 sweeps on the training arena: 7 steps) the pursuers keep their policy's
-    actions; a partial field is followed by nobody."""
+    step waits for a whole plan. Until the field is complete (up to some 250 sweeps on the
+    training arena: 7 steps) the pursuers keep their policy's actions; a partial field is
+    followed by nobody."""
+    step_budget_s: float | None = None
+    """Wall time a step may spend on the grid or the sweeps instead of the fixed amounts
+    (GRID_CELLS_PER_STEP, sweeps_per_step), with at least one slice or sweep a step: the
+    robot loop sets it to keep its rate on any machine (40 sweeps took up to 130 ms there,
+    beside its cameras, on a slow host). None keeps the work, and so an evaluation's
+    episodes, the same on every machine."""
 
     def __post_init__(self):
         for name in ("cell_m", "inset_m"):
@@ -69,6 +78,8 @@ class EndgameParams:
             raise ValueError(f"ring_samples must be at least 8, got {self.ring_samples}")
         if self.sweeps_per_step < 1:
             raise ValueError(f"sweeps_per_step must be at least 1, got {self.sweeps_per_step}")
+        if self.step_budget_s is not None and not self.step_budget_s > 0.0:
+            raise ValueError(f"step_budget_s must be > 0 or None, got {self.step_budget_s}")
 
 
 def distance_field(free: np.ndarray, goals: np.ndarray, cell_m: float) -> np.ndarray:
@@ -95,11 +106,12 @@ class Wave:
         self._steps = [(di, dj, cell_m * float(np.hypot(di, dj))) for di, dj in _NEIGHBOURS]
         self.done = False
 
-    def spread(self, sweeps: int) -> bool:
-        """Up to sweeps more sweeps; True once a sweep changes nothing (the field is exact)."""
+    def spread(self, sweeps: int, deadline: float | None = None) -> bool:
+        """Up to sweeps more sweeps, and none begun after time.perf_counter() passes deadline
+        but the first; True once a sweep changes nothing (the field is exact)."""
         rows, cols = self.free.shape
-        for _ in range(sweeps):
-            if self.done:
+        for k in range(sweeps):
+            if self.done or (k and deadline is not None and time.perf_counter() > deadline):
                 break
             relaxed = self.field.copy()
             for di, dj, cost in self._steps:
@@ -194,12 +206,15 @@ class EndgamePlanner:
         """Wanted unit headings for the pursuers still hunting, once one has captured (else none)."""
         captured = ~look.active
         planning = captured.any() and not captured.all()
+        budget = self.params.step_budget_s
+        deadline = None if budget is None else time.perf_counter() + budget
         # Before the first capture the grid is built a slice a step, so a robot loop never
-        # waits for the whole of it (about 80 ms on the training arena).
-        self._build_grid(size_m, clearance, None if planning else GRID_CELLS_PER_STEP)
-        if not planning:
+        # waits for the whole of it (about 80 ms on the training arena); with a deadline, the
+        # plan waits for the grid too.
+        self._build_grid(size_m, clearance, None if planning else GRID_CELLS_PER_STEP, deadline)
+        if not planning or self._built < self._clear.size:
             return {}
-        field = self._plan(look)
+        field = self._plan(look, deadline)
         if field is None:
             return {}
         wanted = {}
@@ -209,8 +224,10 @@ class EndgamePlanner:
                 wanted[int(i)] = heading
         return wanted
 
-    def _build_grid(self, size_m: tuple[float, float], clearance: Clearance, cells: int | None) -> None:
-        """Fill in `cells` more cells of this arena's clearance grid (None: all the rest)."""
+    def _build_grid(self, size_m: tuple[float, float], clearance: Clearance, cells: int | None,
+                    deadline: float | None = None) -> None:
+        """Fill in `cells` more cells of this arena's clearance grid (None: all the rest), or
+        with a deadline, slices of GRID_SLICE_CELLS until it passes (at least one)."""
         p = self.params
         if (size_m, clearance) != self._source:
             self._source, self._plan_for, self._built = (size_m, clearance), None, 0
@@ -218,13 +235,22 @@ class EndgamePlanner:
             x, y = np.meshgrid((np.arange(cols) + 0.5) * p.cell_m, (np.arange(rows) + 0.5) * p.cell_m)
             self._cells = x + 1j * y
             self._clear = np.zeros(self._cells.shape, dtype=bool)
+        if deadline is None:
+            self._fill(self._clear.size if cells is None else cells, clearance)
+            return
+        self._fill(GRID_SLICE_CELLS, clearance)
+        while self._built < self._clear.size and time.perf_counter() < deadline:
+            self._fill(GRID_SLICE_CELLS, clearance)
+
+    def _fill(self, cells: int, clearance: Clearance) -> None:
+        """Fill in the next `cells` cells of the grid (row-major)."""
         flat, centres = self._clear.reshape(-1), self._cells.reshape(-1)
-        end = len(flat) if cells is None else min(len(flat), self._built + cells)
+        end = min(len(flat), self._built + cells)
         if end > self._built:
-            flat[self._built:end] = clearance(centres[self._built:end]) > p.margin_m
+            flat[self._built:end] = clearance(centres[self._built:end]) > self.params.margin_m
             self._built = end
 
-    def _plan(self, look: Lookahead) -> np.ndarray | None:
+    def _plan(self, look: Lookahead, deadline: float | None) -> np.ndarray | None:
         """The field for this state once complete (None before): made again when a pursuer
         captures, or when the evader or a captured pursuer has moved by half a cell since
         (tracked robots jitter by less)."""
@@ -235,7 +261,9 @@ class EndgamePlanner:
             self._plan_for = (look.active.copy(), points, look.capture_distance_m)
             captured = points[1:]
             self._wave = Wave(self._free(self._cells, captured, look), self._spots(captured, look), self.params.cell_m)
-        return self._wave.field if self._wave.spread(self.params.sweeps_per_step) else None
+        # With a deadline, as many sweeps as it allows (no shortest way has more steps than cells).
+        sweeps = self.params.sweeps_per_step if deadline is None else self._wave.free.size
+        return self._wave.field if self._wave.spread(sweeps, deadline) else None
 
     def _free(self, points: np.ndarray, captured: np.ndarray, look: Lookahead) -> np.ndarray:
         """Whether each point is in a free cell and clear of the captured teammates."""

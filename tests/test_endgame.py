@@ -9,6 +9,7 @@ import pytest
 from dacoop import PursuitEnv
 from dacoop.controllers import ControllerSpec
 from dacoop.endgame import (
+    GRID_SLICE_CELLS,
     EndgameParams,
     EndgamePlanner,
     descent_heading,
@@ -140,6 +141,27 @@ def test_nobody_follows_a_field_still_being_worked_out():
     assert 33 <= calls <= 38
 
 
+def test_a_time_budget_bounds_the_work_of_each_step():
+    # A budget no step can keep still does one slice of the grid or one sweep a step: the
+    # room's 100 x 100 cells take 20 slices of GRID_SLICE_CELLS, the plan waits for them, and
+    # then needs as many steps as with one sweep a step. A budget of seconds completes the
+    # grid and the field in one step, with the same heading as the whole field.
+    situation = look([0.8 + 1j, 1.8 + 1j], [False, True], evader=1.0 + 1j)
+    one_sweep = EndgamePlanner(EndgameParams(sweeps_per_step=1))
+    sweeps = 1
+    while not one_sweep.headings(situation, ROOM_M, room_clearance):
+        sweeps += 1
+    starved = EndgamePlanner(EndgameParams(step_budget_s=1e-9))
+    hunting = look([0.8 + 1j, 1.8 + 1j], [True, True], evader=1.0 + 1j)
+    assert starved.headings(hunting, ROOM_M, room_clearance) == {} and starved._built == GRID_SLICE_CELLS
+    calls = 1
+    while not starved.headings(situation, ROOM_M, room_clearance):
+        calls += 1
+    assert calls == 100 * 100 // GRID_SLICE_CELLS - 1 + sweeps - 1
+    ample = EndgamePlanner(EndgameParams(step_budget_s=10.0)).headings(situation, ROOM_M, room_clearance)
+    assert ample[1] == pytest.approx(EndgamePlanner(WHOLE_FIELD).headings(situation, ROOM_M, room_clearance)[1])
+
+
 def test_the_plan_is_made_again_when_a_pursuer_captures():
     planner = EndgamePlanner(WHOLE_FIELD)
     first = look([0.8 + 1j, 1.8 + 1j, 1.0 + 1.8j], [False, True, True], evader=1.0 + 1j)
@@ -153,6 +175,7 @@ def test_the_plan_is_made_again_when_a_pursuer_captures():
 @pytest.mark.parametrize("bad, message", [
     (dict(cell_m=0.0), "cell_m"), (dict(inset_m=-0.01), "inset_m"), (dict(margin_m=-1.0), "margin_m"),
     (dict(ring_samples=4), "ring_samples"), (dict(sweeps_per_step=0), "sweeps_per_step"),
+    (dict(step_budget_s=0.0), "step_budget_s"),
 ])
 def test_bad_endgame_parameters_are_named(bad, message):
     with pytest.raises(ValueError, match=message):

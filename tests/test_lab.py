@@ -33,7 +33,7 @@ def test_shipped_labs_load():
     assert [c.source for c in example.cameras] == [0, 1]
     simulated = load_lab("simulated-lab")
     assert simulated.evader_robot() is None and simulated.loop_hz == 15.0
-    assert simulated.safety.tag_lost_s == 0.5
+    assert simulated.safety.tag_lost_s == 0.5 and simulated.safety.shield_margin_m == 0.03
 
 
 def test_conversions_to_tracking_objects():
@@ -111,6 +111,7 @@ CASES = [
     (edit(["arena"], "lab-floor"), "arena: lab-floor: no shipped arena of that name; shipped: training, validation"),
     (edit(["loop_hz"], 0.5), "loop_hz: input should be greater than or equal to 1, got 0.5"),
     (edit(["safety", "tag_lost_s"], 0), "safety.tag_lost_s: input should be greater than 0, got 0"),
+    (edit(["safety", "shield_margin_m"], 0.5), "safety.shield_margin_m: input should be less than or equal to 0.2"),
 ]
 
 

@@ -13,15 +13,17 @@ import pytest
 
 from dacoop.arena import load_arena
 from dacoop.controllers import ControllerSpec, FixedApf
+from dacoop.endgame import EndgameParams
 from dacoop.env import PursuitEnv
 from dacoop.params import WorldParams
 from dacoop.robots.backend import (ESTOP, OUTSIDE, TAG_LOST, CameraFeed, RobotBackend, SafetyLimits, hold_reason,
                                    inside_safe_area)
 from dacoop.robots.camera import CameraError, Frame, FrameSource
 from dacoop.robots.lab import load_lab
-from dacoop.robots.loop import TELEOP_HOLD_S, VIEWER_LOST_S, Session, choose_controller, interrupts_stop
+from dacoop.robots.loop import TELEOP_HOLD_S, VIEWER_LOST_S, Session, choose_controller, interrupts_stop, layers_for
 from dacoop.robots.synthetic import Scene, SyntheticCamera, render_frame
 from dacoop.robots.tracking import CameraPose, PoseEstimate, RobotTag
+from dacoop.shield import ShieldParams
 
 DT = 1 / 15
 LATENCY_S = 0.03
@@ -409,17 +411,31 @@ def test_loop_keeps_its_rate_through_a_slow_tick():
 # --- controller choice, camera feed ----------------------------------------------------------------
 
 
+LAYERS = (ShieldParams(), EndgameParams())
+
+
+def test_real_robots_get_a_wider_shield_and_a_planner_bounded_by_time():
+    lab = load_lab("simulated-lab")
+    fast = lab.model_copy(update={"loop_hz": 30.0, "safety": lab.safety.model_copy(update={"shield_margin_m": 0.05})})
+    for lab, margin, way, budget in [(lab, 0.03, 0.04, 0.2 / 15), (fast, 0.05, 0.06, 0.2 / 30)]:
+        shield, endgame = layers_for(lab)
+        assert shield.margin_m == pytest.approx(margin) and endgame.margin_m == pytest.approx(way)
+        assert endgame.step_budget_s == pytest.approx(budget)
+    controller, _ = choose_controller(ControllerSpec("policy", shield=True, endgame=True), layers_for(fast))
+    assert controller.shield.margin_m == 0.05 and controller.planner.params.step_budget_s == pytest.approx(0.2 / 30)
+
+
 def test_controller_falls_back_to_apf_with_a_note(monkeypatch, capsys):
-    def missing(self):
+    def missing(self, shield=None, endgame=None):
         if self.kind == "policy":
             raise FileNotFoundError("no shipped policy")
         return FixedApf(self.eta, self.lam)
 
     monkeypatch.setattr(ControllerSpec, "build", missing)
-    controller, action_space = choose_controller(None)
+    controller, action_space = choose_controller(None, LAYERS)
     assert isinstance(controller, FixedApf) and (controller.eta, controller.lam) == (0.15, 0.5)
     assert action_space == "dacoop" and "using APF (eta 0.15, lambda 0.5)" in capsys.readouterr().out
-    controller, _ = choose_controller(ControllerSpec("apf", 0.3, 1.0))
+    controller, _ = choose_controller(ControllerSpec("apf", 0.3, 1.0), LAYERS)
     assert (controller.eta, controller.lam) == (0.3, 1.0)
 
 

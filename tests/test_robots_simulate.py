@@ -75,9 +75,12 @@ def capture_lab():
 
 @pytest.mark.parametrize("shield, endgame", [(False, False), (True, False), (True, True)])
 def test_pursuers_capture_the_simulated_evader_over_the_ptys(shield, endgame):
-    # The shipped DACOOP policy drives the fake robots (it captured in 4.8 s here), also through
+    # The shipped DACOOP policy drives the fake robots (it captured in 2-6 s here), also through
     # the safety shield, which reads the tracked robots' positions and the lab's obstacles, and
     # with the endgame planner, which plans on the lab's obstacles once the evader stands still.
+    # With the simulator's 0.01 m shield margin in place of the lab's 0.03, 3 of 20 endgame runs
+    # ended with the hunter touching a captured teammate; with 40 sweeps a tick in place of a
+    # time budget, the loop fell to 13 Hz on a slowed host.
     spec = ControllerSpec("policy", policy="default", shield=shield, endgame=endgame)
     report = Simulation(capture_lab(), seed=1).run(spec, max_duration_s=20.0, out=quiet())
     assert report["outcome"] == "success", format_report(report)

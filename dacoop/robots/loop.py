@@ -41,16 +41,20 @@ from typing import Callable, Iterator, Mapping, Sequence, TextIO
 import numpy as np
 
 from dacoop.controllers import ControllerSpec
+from dacoop.endgame import EndgameParams
 from dacoop.env import EVADER, PursuitEnv
 from dacoop.params import WorldParams
 from dacoop.robots.backend import CameraFeed, RobotBackend, SafetyLimits, link_counters, link_ports
 from dacoop.robots.camera import Frame, FrameSource, open_device, open_source, open_stream
 from dacoop.robots.lab import SYNTHETIC, Lab
+from dacoop.shield import ShieldParams
 
 TELEOP_HOLD_S = 0.5
 VIEWER_LOST_S = 1.0
 """With a viewer whose browsers were all gone this long, the run stops (no e-stop button left)."""
 FALLBACK_APF = ControllerSpec("apf", eta=0.15, lam=0.5)
+PLANNER_TICK_SHARE = 0.2
+"""Share of a tick the endgame planner may spend (the rest: tracking, policy, shield, link)."""
 INTERRUPTED = "interrupted"
 
 
@@ -71,11 +75,23 @@ class RunResult:
         return self.ticks / self.duration_s if self.duration_s > 0 else 0.0
 
 
-def choose_controller(spec: ControllerSpec | None, out: TextIO | None = None):
-    """(controller, action space): spec's, or the shipped policy, or APF with a note when none ships."""
+def layers_for(lab: Lab) -> tuple[ShieldParams, EndgameParams]:
+    """The shield and endgame planner for real robots: the lab's shield margin, the planner's
+    ways that much wider than the shield's as in simulation (so the shield lets them be), and
+    the planner's work a step bounded by time to PLANNER_TICK_SHARE of a tick."""
+    margin = lab.safety.shield_margin_m
+    wider = EndgameParams().margin_m - ShieldParams().margin_m
+    return ShieldParams(margin_m=margin), EndgameParams(margin_m=margin + wider,
+                                                        step_budget_s=PLANNER_TICK_SHARE / lab.loop_hz)
+
+
+def choose_controller(spec: ControllerSpec | None, layers: tuple[ShieldParams, EndgameParams],
+                      out: TextIO | None = None):
+    """(controller, action space): spec's (with layers: its shield and endgame settings), or the
+    shipped policy, or APF with a note when none ships."""
     out = out or sys.stdout
     if spec is not None:
-        return spec.build(), spec.action_space()
+        return spec.build(*layers), spec.action_space()
     policy = ControllerSpec("policy", policy="default")
     try:
         return policy.build(), policy.action_space()
@@ -324,7 +340,7 @@ def open_session(lab: Lab, *, controller_spec: ControllerSpec | None = None, con
     from dacoop.robots.link import LinkGroup
 
     if controller is None:
-        controller, action_space = choose_controller(controller_spec, out)
+        controller, action_space = choose_controller(controller_spec, layers_for(lab), out)
     robots = [r.robot_tag() for r in lab.agents()]
     references = [t.reference_tag() for t in lab.reference_tags]
     feeds = []
