@@ -64,8 +64,8 @@ class EndgameParams:
     step_budget_s: float | None = None
     """Wall time a step may spend on the grid or the sweeps instead of the fixed amounts
     (GRID_CELLS_PER_STEP, sweeps_per_step), with at least one slice or sweep a step: the
-    robot loop sets it to keep its rate on any machine (40 sweeps took up to 130 ms there,
-    beside its cameras, on a slow host). None keeps the work, and so an evaluation's
+    robot loop sets it to keep its rate on any machine (40 sweeps took up to 130 ms a
+    step there, beside its cameras). None keeps the work, and so an evaluation's
     episodes, the same on every machine."""
 
     def __post_init__(self):
