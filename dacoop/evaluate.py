@@ -106,6 +106,7 @@ class EvalResult:
 
     def write_json(self, path: str | Path) -> None:
         data = self.summary() | {"per_episode": [asdict(e) for e in self.episodes]}
+        Path(path).parent.mkdir(parents=True, exist_ok=True)  # not lose an evaluation to a missing folder
         Path(path).write_text(json.dumps(data, indent=2) + "\n")
 
 

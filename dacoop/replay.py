@@ -54,8 +54,9 @@ class Batch(NamedTuple):
 @contextmanager
 def atomic_file(path: str | os.PathLike) -> Iterator[IO[bytes]]:
     """A binary file that replaces `path` only once fully written, so a killed run leaves
-    either the old file or the new one, never half of one."""
+    either the old file or the new one, never half of one. Missing folders are made."""
     path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as f:

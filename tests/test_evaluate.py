@@ -47,7 +47,7 @@ def test_modified_apf_scales_parameters_linearly_with_distance():
 
 
 def test_eval_command_writes_json(tmp_path):
-    out = tmp_path / "apf.json"
+    out = tmp_path / "not" / "yet" / "apf.json"  # folders are made, not the evaluation lost
     proc = subprocess.run([sys.executable, "-m", "dacoop.cli", "eval", "--controller", "apf", "--episodes", "3",
                            "--arena", "validation", "--quiet", "--json", str(out)], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr

@@ -231,9 +231,10 @@ def test_average_command_writes_a_checkpoint_that_loads(tmp_path, capsys):
 
     for seed in (0, 1):
         save_checkpoint(tmp_path / f"{seed}.pt", random_network(seed), metadata())
-    assert main(["average", str(tmp_path / "0.pt"), str(tmp_path / "1.pt"), "--out", str(tmp_path / "mean.pt")]) == 0
+    out = tmp_path / "new-folder" / "mean.pt"
+    assert main(["average", str(tmp_path / "0.pt"), str(tmp_path / "1.pt"), "--out", str(out)]) == 0
     assert "mean of 2 checkpoints" in capsys.readouterr().out
-    mean = load_policy(tmp_path / "mean.pt").network.trunk.weight
+    mean = load_policy(out).network.trunk.weight
     torch.testing.assert_close(mean, (random_network(0).trunk.weight + random_network(1).trunk.weight) / 2)
     assert main(["average", str(tmp_path / "none.pt"), "--out", str(tmp_path / "x.pt")]) == 1
     assert "none.pt: no such checkpoint" in capsys.readouterr().err

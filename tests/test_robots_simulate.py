@@ -18,18 +18,13 @@ from pathlib import Path
 import pytest
 
 from dacoop.controllers import ControllerSpec
-from dacoop.robots.lab import load_lab, parse_lab
+from dacoop.robots.lab import load_lab
 from dacoop.robots.protocol import RobotState
-from dacoop.robots.simulate import Fault, Simulation, format_report
+from dacoop.robots.simulate import Fault, Simulation, format_report, staged_lab
 
 REPO = Path(__file__).resolve().parent.parent
 TICK_S = 1 / 15
 APF = ControllerSpec("apf", eta=0.15, lam=0.5)
-# The fixed-parameter APF practically never brings all three pursuers within capture distance
-# (0 of 20 seeds in the simulator); the modified APF (the paper's baseline) does from here:
-# pursuers 0.4-0.7 m around a simulated evader in the lower left of the training arena.
-CAPTURE_EVADER = (0.68, 1.39)
-CAPTURE_PURSUERS = [(1.1, 1.4), (0.52, 1.78), (0.42, 0.84)]
 
 
 def quiet():
@@ -64,13 +59,16 @@ def test_default_simulation_runs_at_15_hz_with_accurate_tracking():
     assert "loop rate: " in format_report(report)
 
 
-def capture_lab():
-    data = json.loads((REPO / "labs" / "simulated-lab.json").read_text())
-    ex, ey = CAPTURE_EVADER
-    data["simulation"] = {"robot_starts": {
-        f"p{i}": [x, y, round(math.degrees(math.atan2(ey - y, ex - x)))] for i, (x, y) in enumerate(CAPTURE_PURSUERS)}}
-    data["simulated_evader"] = {"start_m": list(CAPTURE_EVADER)}
-    return parse_lab(json.dumps(data), "capture-lab", REPO / "labs")
+def test_staged_lab_starts_the_pursuers_facing_the_evader():
+    lab = staged_lab("simulated-lab", (1.0, 2.0), [(1.5, 2.0), (1.0, 2.6), (0.5, 1.5)], shield_margin_m=0.05)
+    assert lab.simulation.robot_starts == {"p0": (1.5, 2.0, 180.0), "p1": (1.0, 2.6, -90.0), "p2": (0.5, 1.5, 45.0)}
+    assert lab.simulated_evader.start_m == (1.0, 2.0)
+    assert lab.safety.shield_margin_m == 0.05 and lab.safety.tag_lost_s == 0.5  # the rest as in the file
+    assert staged_lab().safety.shield_margin_m == 0.03
+    with pytest.raises(ValueError, match="3 pursuers, but 2 start positions"):
+        staged_lab("simulated-lab", (1.0, 2.0), [(1.5, 2.0), (1.0, 2.6)])
+    with pytest.raises(ValueError, match=r"shield_margin_m"):
+        staged_lab(shield_margin_m=0.5)
 
 
 @pytest.mark.parametrize("shield, endgame", [(False, False), (True, False), (True, True)])
@@ -78,11 +76,11 @@ def test_pursuers_capture_the_simulated_evader_over_the_ptys(shield, endgame):
     # The shipped DACOOP policy drives the fake robots (it captured in 2-6 s here), also through
     # the safety shield, which reads the tracked robots' positions and the lab's obstacles, and
     # with the endgame planner, which plans on the lab's obstacles once the evader stands still.
-    # With the simulator's 0.01 m shield margin in place of the lab's 0.03, 3 of 20 endgame runs
-    # ended with the hunter touching a captured teammate; with 40 sweeps a tick in place of a
-    # time budget, the loop fell to 13 Hz on a slowed host.
+    # With the simulator's 0.01 m shield margin in place of the lab's 0.03, 7 of 20 endgame runs
+    # collided (`python scripts/robot_capture.py --margin 0.01 0.03`: none with 0.03); with 40
+    # sweeps a tick in place of a time budget, the loop fell to 13 Hz on a slowed host.
     spec = ControllerSpec("policy", policy="default", shield=shield, endgame=endgame)
-    report = Simulation(capture_lab(), seed=1).run(spec, max_duration_s=20.0, out=quiet())
+    report = Simulation(staged_lab(), seed=1).run(spec, max_duration_s=20.0, out=quiet())
     assert report["outcome"] == "success", format_report(report)
     assert report["duration_s"] < 10.0
     assert report["loop_rate_hz"] == pytest.approx(15.0, abs=0.5)

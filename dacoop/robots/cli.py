@@ -102,6 +102,7 @@ def _open_view(address):
 
 
 def _write_json(path: str, data: dict) -> None:
+    Path(path).parent.mkdir(parents=True, exist_ok=True)  # the run is over: not lose its report to a missing folder
     Path(path).write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
     print(f"wrote {path}")
 

@@ -31,6 +31,7 @@ frames; latency; and per fault what happened.
 
 from __future__ import annotations
 
+import json
 import math
 import sys
 import threading
@@ -45,7 +46,7 @@ from dacoop.controllers import ControllerSpec
 from dacoop.geometry import wrap_angle
 from dacoop.robots.camera import CameraError, Frame, FrameSource
 from dacoop.robots.fake_robot import FakeRobot, FakeRobotServer, Pose
-from dacoop.robots.lab import SYNTHETIC, Lab
+from dacoop.robots.lab import SYNTHETIC, Lab, lab_file, load_lab, parse_lab
 from dacoop.robots.loop import Session, open_session, run_session
 from dacoop.robots.protocol import RobotState
 from dacoop.robots.synthetic import RobotPose, Scene, SyntheticCamera, render_frame
@@ -60,6 +61,36 @@ CAMERA_TIMEOUT_S = 0.5
 _NOISE_BANK = 8
 _FRESH_FRAMES = 2
 _STILL = (RobotState.IDLE, RobotState.STOPPED, RobotState.ESTOPPED, RobotState.WATCHDOG)
+CAPTURE_EVADER_M = (0.68, 1.39)
+CAPTURE_PURSUERS_M = ((1.1, 1.4), (0.52, 1.78), (0.42, 0.84))
+"""A staged start in the lower left of the training arena: three pursuers 0.4-0.7 m around
+the simulated evader. The fixed-parameter APF practically never brings all three within
+capture distance (0 of 20 seeds in the simulator); the modified APF and the shipped policy
+capture from here within seconds."""
+
+
+def staged_lab(source: str = "simulated-lab", evader_m: Sequence[float] = CAPTURE_EVADER_M,
+               pursuers_m: Sequence[Sequence[float]] = CAPTURE_PURSUERS_M,
+               shield_margin_m: float | None = None) -> Lab:
+    """A lab (shipped name or file) with its simulated evader at evader_m and its pursuers, in
+    the file's order, at pursuers_m facing it; shield_margin_m replaces the lab's."""
+    path = lab_file(source)
+    lab = load_lab(path)  # validated before it is changed
+    names = [r.name for r in lab.pursuers()]
+    if len(names) != len(pursuers_m):
+        raise ValueError(f"lab {path}: {len(names)} pursuers, but {len(pursuers_m)} start positions")
+    data = json.loads(path.read_text())
+    ex, ey = evader_m
+    starts = {name: [x, y, round(math.degrees(math.atan2(ey - y, ex - x)))] for name, (x, y) in zip(names, pursuers_m)}
+    evader = lab.evader_robot()
+    if evader is None:
+        data["simulated_evader"] = {**data.get("simulated_evader", {}), "start_m": [ex, ey]}
+    else:
+        starts[evader.name] = [ex, ey, 90]  # facing +y, as in the simulator
+    data["simulation"] = {"robot_starts": starts}
+    if shield_margin_m is not None:
+        data["safety"] = {**data.get("safety", {}), "shield_margin_m": shield_margin_m}
+    return parse_lab(json.dumps(data), f"{path} (staged)", path.parent)
 
 
 @dataclass(frozen=True)
