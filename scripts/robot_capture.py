@@ -7,10 +7,11 @@ in real time over the pseudo-terminals, with the shipped policy through the safe
 unless --no-endgame, the endgame planner. Run k uses seed k (camera noise, fake robots'
 stepping); the rest of the spread between runs is the machine's timing. Per margin it prints
 the outcomes, the capture times, the slowest loop rate and how far the tracks, extrapolated
-to decision time, were from where the robots truly were (their lag). Usage:
+to decision time, were from where the robots truly were (their lag); for a collision, what
+the pursuer touched, as the loop saw it from the tracked positions. Usage:
 
-    python scripts/robot_capture.py --runs 20 --margin 0.01 0.02 0.03
-    python scripts/robot_capture.py --runs 10 --margin 0.03 --no-endgame
+    python scripts/robot_capture.py --runs 20 --margin 0.01 0.02 0.03 0.04
+    python scripts/robot_capture.py --runs 20 --no-endgame      # the lab's own margin
 """
 
 from __future__ import annotations
@@ -19,14 +20,37 @@ import argparse
 import os
 from collections import Counter
 
+import numpy as np
+
 from dacoop.controllers import ControllerSpec
+from dacoop.env import PursuitEnv
 from dacoop.robots.simulate import Simulation, staged_lab
+
+
+def collision_details(env: PursuitEnv) -> str:
+    """What each pursuer that collided in the last step touched: its nearest teammate (and
+    whether that one had captured) when within two radii, else an obstacle."""
+    snap = env.snapshot()
+    positions, radius = snap.pursuer_positions, env.world.robot_radius_m
+    parts = []
+    for i in np.flatnonzero(snap.collided):
+        distances = np.linalg.norm(positions - positions[i], axis=1)
+        distances[i] = np.inf
+        j = int(distances.argmin())
+        shielded = " (shield had replaced its action)" if i in snap.corrected else ""
+        if distances[j] < 2 * radius:
+            whom = "a captured" if snap.captured[j] else "an active"
+            parts.append(f"p{i} touched {whom} teammate p{j} at {distances[j]:.3f} m{shielded}")
+        else:
+            parts.append(f"p{i} touched an obstacle{shielded}")
+    return "; ".join(parts)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=20, help="runs per margin")
-    parser.add_argument("--margin", type=float, nargs="+", default=[0.03], help="shield margins, metres")
+    parser.add_argument("--margin", type=float, nargs="+", default=[None],
+                        help="shield margins, metres (default: the lab's shield_margin_m)")
     parser.add_argument("--no-endgame", action="store_true", help="the shield alone")
     parser.add_argument("--duration", type=float, default=20.0, help="longest run, seconds")
     parser.add_argument("--lab", default="simulated-lab")
@@ -37,10 +61,12 @@ def main() -> None:
     summaries = []
     for margin in args.margin:
         lab = staged_lab(args.lab, shield_margin_m=margin)
+        margin = lab.safety.shield_margin_m
         outcomes, captures, rates, lags = Counter(), [], [], []
         for k in range(args.runs):
+            simulation = Simulation(lab, seed=k)
             with open(os.devnull, "w") as quiet:
-                report = Simulation(lab, seed=k).run(spec, max_duration_s=args.duration, out=quiet)
+                report = simulation.run(spec, max_duration_s=args.duration, out=quiet)
             lag = report["pose_error"]["at_decision_time"]["position_max_m"]
             outcomes[report["outcome"]] += 1
             rates.append(report["loop_rate_hz"])
@@ -49,7 +75,9 @@ def main() -> None:
                 captures.append(report["duration_s"])
             print(f"margin {margin:.3f} m, run {k}: {report['outcome']} after {report['duration_s']:.1f} s, "
                   f"loop {report['loop_rate_hz']:.2f} Hz, lag up to {1000 * (lag or 0.0):.1f} mm"
-                  + (f" ({report['error']})" if report["error"] else ""), flush=True)
+                  + (f" ({report['error']})" if report["error"] else "")
+                  + (f": {collision_details(simulation.session.env)}" if report["outcome"] == "collision" else ""),
+                  flush=True)
         times = f", captures in {min(captures):.1f}-{max(captures):.1f} s" if captures else ""
         summaries.append(f"margin {margin:.3f} m: {outcomes['success']} of {args.runs} captured, "
                          f"{outcomes['collision']} touched, {args.runs - outcomes['success'] - outcomes['collision']} "

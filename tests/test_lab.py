@@ -33,7 +33,7 @@ def test_shipped_labs_load():
     assert [c.source for c in example.cameras] == [0, 1]
     simulated = load_lab("simulated-lab")
     assert simulated.evader_robot() is None and simulated.loop_hz == 15.0
-    assert simulated.safety.tag_lost_s == 0.5 and simulated.safety.shield_margin_m == 0.03
+    assert simulated.safety.tag_lost_s == 0.5 and simulated.safety.shield_margin_m == 0.04
 
 
 def test_conversions_to_tracking_objects():

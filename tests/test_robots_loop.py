@@ -416,13 +416,13 @@ LAYERS = (ShieldParams(), EndgameParams())
 
 def test_real_robots_get_a_wider_shield_and_a_planner_bounded_by_time():
     lab = load_lab("simulated-lab")
-    fast = lab.model_copy(update={"loop_hz": 30.0, "safety": lab.safety.model_copy(update={"shield_margin_m": 0.05})})
-    for lab, margin, way, budget in [(lab, 0.03, 0.04, 0.2 / 15), (fast, 0.05, 0.06, 0.2 / 30)]:
+    fast = lab.model_copy(update={"loop_hz": 30.0, "safety": lab.safety.model_copy(update={"shield_margin_m": 0.06})})
+    for lab, margin, way, budget in [(lab, 0.04, 0.05, 0.2 / 15), (fast, 0.06, 0.07, 0.2 / 30)]:
         shield, endgame = layers_for(lab)
         assert shield.margin_m == pytest.approx(margin) and endgame.margin_m == pytest.approx(way)
         assert endgame.step_budget_s == pytest.approx(budget)
     controller, _ = choose_controller(ControllerSpec("policy", shield=True, endgame=True), layers_for(fast))
-    assert controller.shield.margin_m == 0.05 and controller.planner.params.step_budget_s == pytest.approx(0.2 / 30)
+    assert controller.shield.margin_m == 0.06 and controller.planner.params.step_budget_s == pytest.approx(0.2 / 30)
 
 
 def test_controller_falls_back_to_apf_with_a_note(monkeypatch, capsys):

@@ -64,7 +64,7 @@ def test_staged_lab_starts_the_pursuers_facing_the_evader():
     assert lab.simulation.robot_starts == {"p0": (1.5, 2.0, 180.0), "p1": (1.0, 2.6, -90.0), "p2": (0.5, 1.5, 45.0)}
     assert lab.simulated_evader.start_m == (1.0, 2.0)
     assert lab.safety.shield_margin_m == 0.05 and lab.safety.tag_lost_s == 0.5  # the rest as in the file
-    assert staged_lab().safety.shield_margin_m == 0.03
+    assert staged_lab().safety.shield_margin_m == 0.04
     with pytest.raises(ValueError, match="3 pursuers, but 2 start positions"):
         staged_lab("simulated-lab", (1.0, 2.0), [(1.5, 2.0), (1.0, 2.6)])
     with pytest.raises(ValueError, match=r"shield_margin_m"):
@@ -76,9 +76,10 @@ def test_pursuers_capture_the_simulated_evader_over_the_ptys(shield, endgame):
     # The shipped DACOOP policy drives the fake robots (it captured in 2-6 s here), also through
     # the safety shield, which reads the tracked robots' positions and the lab's obstacles, and
     # with the endgame planner, which plans on the lab's obstacles once the evader stands still.
-    # With the simulator's 0.01 m shield margin in place of the lab's 0.03, 7 of 20 endgame runs
-    # collided (`python scripts/robot_capture.py --margin 0.01 0.03`: none with 0.03); with 40
-    # sweeps a tick in place of a time budget, the loop fell to 13 Hz on a slowed host.
+    # With the simulator's 0.01 m shield margin in place of the lab's 0.04, 7 of 20 endgame runs
+    # collided, and with 0.03 the shield alone did in 4 of 40 beside a busy core
+    # (`python scripts/robot_capture.py`: none of 40 with 0.04); with 40 sweeps a tick in place
+    # of a time budget, the loop fell to 13 Hz on a slowed host.
     spec = ControllerSpec("policy", policy="default", shield=shield, endgame=endgame)
     report = Simulation(staged_lab(), seed=1).run(spec, max_duration_s=20.0, out=quiet())
     assert report["outcome"] == "success", format_report(report)

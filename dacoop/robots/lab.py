@@ -205,7 +205,7 @@ class Safety(_Data):
     contact_margin_m: float = Field(0.0, ge=0.0, le=0.1,
                                     description="centre distance beyond the radius that counts as touching")
     shield_margin_m: float = Field(
-        0.03, ge=0.0, le=0.2,
+        0.04, ge=0.0, le=0.2,
         description="clearance the safety shield keeps a robot's next step from walls, obstacles and other robots: "
                     "the simulator's 0.01 m plus tracking lag and the way a turning robot runs on")
     startup_timeout_s: float = Field(10.0, gt=0.0, le=120.0,
