@@ -382,8 +382,8 @@ def average_policies(paths: list[str | os.PathLike]) -> Policy:
     """One policy whose weights are the mean of the checkpoints' (all of one action space).
 
     Late checkpoints of one run, trained with a small learning rate, lie close together;
-    their mean acts at least as well as the best of them and spares picking one whose
-    success is a point of luck. The metadata is the latest checkpoint's, with the averaging
+    their mean acts about as well as the best of them (within half a point in our runs,
+    docs/results.md) and spares picking one whose success is a point of luck. The metadata is the latest checkpoint's, with the averaging
     in its recipe and no measured success.
     """
     if not paths:
@@ -400,7 +400,8 @@ def average_policies(paths: list[str | os.PathLike]) -> Policy:
     network.eval()
     episodes = sorted(policy.metadata.episodes for policy in policies)
     last = max(policies, key=lambda policy: policy.metadata.episodes).metadata
-    recipe = f"{last.recipe}, mean of {len(policies)} checkpoints (episodes {episodes[0]}-{episodes[-1]})"
+    span = f"episode {episodes[0]}" if episodes[0] == episodes[-1] else f"episodes {episodes[0]}-{episodes[-1]}"
+    recipe = f"{last.recipe}, mean of {len(policies)} checkpoint{'s' * (len(policies) != 1)} ({span})"
     return Policy(network, PolicyMetadata.create(last.action_space, last.arena, last.n_pursuers, recipe, last.episodes))
 
 

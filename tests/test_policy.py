@@ -217,6 +217,7 @@ def test_averaged_weights_are_the_mean_and_say_so(tmp_path):
     md = policy.metadata
     assert (md.episodes, md.success_rate, md.action_space) == (2000, None, "dacoop")
     assert md.recipe == "test, mean of 3 checkpoints (episodes 1000-2000)"
+    assert average_policies(paths[:1]).metadata.recipe == "test, mean of 1 checkpoint (episode 1500)"
 
 
 def test_averaging_two_action_spaces_is_refused(tmp_path):
