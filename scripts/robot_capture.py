@@ -3,15 +3,15 @@ how often they touch, for each shield margin.
 
 Each run is `dacoop robots --simulate` from the staged start of `tests/test_robots_simulate.py`
 (`dacoop.robots.simulate.staged_lab`: three pursuers 0.4-0.7 m around the simulated evader),
-in real time over the pseudo-terminals, with the shipped policy through the safety shield and,
-unless --no-endgame, the endgame planner. Run k uses seed k (camera noise, fake robots'
+in real time over the pseudo-terminals, with the shipped policy through the safety shield and
+the endgame planner (--layers shield: the shield alone; --layers none: the policy alone). Run k uses seed k (camera noise, fake robots'
 stepping); the rest of the spread between runs is the machine's timing. Per margin it prints
 the outcomes, the capture times, the slowest loop rate and how far the tracks, extrapolated
 to decision time, were from where the robots truly were (their lag); for a collision, what
 the pursuer touched, as the loop saw it from the tracked positions. Usage:
 
     python scripts/robot_capture.py --runs 20 --margin 0.01 0.02 0.03 0.04
-    python scripts/robot_capture.py --runs 20 --no-endgame      # the lab's own margin
+    python scripts/robot_capture.py --runs 20 --layers shield     # the lab's own margin
 """
 
 from __future__ import annotations
@@ -25,6 +25,8 @@ import numpy as np
 from dacoop.controllers import ControllerSpec
 from dacoop.env import PursuitEnv
 from dacoop.robots.simulate import Simulation, staged_lab
+
+LAYERS = {"endgame": "shield + endgame", "shield": "shield", "none": "the policy alone"}
 
 
 def collision_details(env: PursuitEnv) -> str:
@@ -51,17 +53,17 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=20, help="runs per margin")
     parser.add_argument("--margin", type=float, nargs="+", default=[None],
                         help="shield margins, metres (default: the lab's shield_margin_m)")
-    parser.add_argument("--no-endgame", action="store_true", help="the shield alone")
+    parser.add_argument("--layers", choices=LAYERS, default="endgame",
+                        help="endgame: shield and endgame planner; shield: the shield alone; none: the policy alone")
     parser.add_argument("--duration", type=float, default=20.0, help="longest run, seconds")
     parser.add_argument("--lab", default="simulated-lab")
     args = parser.parse_args()
 
-    spec = ControllerSpec("policy", policy="default", shield=True, endgame=not args.no_endgame)
-    layers = "shield" if args.no_endgame else "shield + endgame"
+    spec = ControllerSpec("policy", policy="default", shield=args.layers != "none", endgame=args.layers == "endgame")
     summaries = []
-    for margin in args.margin:
+    for margin in args.margin if spec.shield else [None]:
         lab = staged_lab(args.lab, shield_margin_m=margin)
-        margin = lab.safety.shield_margin_m
+        setting = f"margin {lab.safety.shield_margin_m:.3f} m" if spec.shield else "no shield"
         outcomes, captures, rates, lags = Counter(), [], [], []
         for k in range(args.runs):
             simulation = Simulation(lab, seed=k)
@@ -73,16 +75,16 @@ def main() -> None:
             lags.append(lag or 0.0)
             if report["outcome"] == "success":
                 captures.append(report["duration_s"])
-            print(f"margin {margin:.3f} m, run {k}: {report['outcome']} after {report['duration_s']:.1f} s, "
+            print(f"{setting}, run {k}: {report['outcome']} after {report['duration_s']:.1f} s, "
                   f"loop {report['loop_rate_hz']:.2f} Hz, lag up to {1000 * (lag or 0.0):.1f} mm"
                   + (f" ({report['error']})" if report["error"] else "")
                   + (f": {collision_details(simulation.session.env)}" if report["outcome"] == "collision" else ""),
                   flush=True)
         times = f", captures in {min(captures):.1f}-{max(captures):.1f} s" if captures else ""
-        summaries.append(f"margin {margin:.3f} m: {outcomes['success']} of {args.runs} captured, "
+        summaries.append(f"{setting}: {outcomes['success']} of {args.runs} captured, "
                          f"{outcomes['collision']} touched, {args.runs - outcomes['success'] - outcomes['collision']} "
                          f"other{times}; loop at least {min(rates):.2f} Hz; lag up to {1000 * max(lags):.1f} mm")
-    print(f"\n{layers}, {args.lab}, staged capture, {args.runs} runs per margin:")
+    print(f"\n{LAYERS[args.layers]}, {args.lab}, staged capture, {args.runs} runs each:")
     print("\n".join(summaries))
 
 
