@@ -383,8 +383,8 @@ def average_policies(paths: list[str | os.PathLike]) -> Policy:
 
     Late checkpoints of one run, trained with a small learning rate, lie close together;
     their mean acts about as well as the best of them (within half a point in our runs,
-    docs/results.md) and spares picking one whose success is a point of luck. The metadata is the latest checkpoint's, with the averaging
-    in its recipe and no measured success.
+    docs/results.md) and spares picking one whose success is a point of luck. The metadata
+    is the latest checkpoint's, with the averaging in its recipe and no measured success.
     """
     if not paths:
         raise ValueError("give at least one checkpoint to average")
