@@ -4,8 +4,9 @@ how often they touch, for each shield margin.
 Each run is `dacoop robots --simulate` from the staged start of `tests/test_robots_simulate.py`
 (`dacoop.robots.simulate.staged_lab`: three pursuers 0.4-0.7 m around the simulated evader),
 in real time over the pseudo-terminals, with the shipped policy through the safety shield and
-the endgame planner (--layers shield: the shield alone; --layers none: the policy alone). Run k uses seed k (camera noise, fake robots'
-stepping); the rest of the spread between runs is the machine's timing. Per margin it prints
+the endgame planner (--layers shield: the shield alone; --layers none: the policy alone).
+Run k uses seed k (camera noise, fake robots' stepping); the rest of the spread between runs
+is the machine's timing. Per margin it prints
 the outcomes, the capture times, the slowest loop rate and how far the tracks, extrapolated
 to decision time, were from where the robots truly were (their lag); for a collision, what
 the pursuer touched, as the loop saw it from the tracked positions. Usage:
