@@ -51,7 +51,8 @@ def _train(args: argparse.Namespace) -> int:
         config = TrainConfig(out=args.out, arena=args.arena, n_pursuers=args.pursuers,
                              action_space=args.action_space, seed=args.seed,
                              recipe=dataclasses.replace(RECIPES[args.recipe], **changes),
-                             teams=tuple(args.teams or ()), init=args.init, shield=args.shield,
+                             teams=tuple(args.teams or ()), train_arenas=tuple(args.train_arenas or ()),
+                             init=args.init, shield=args.shield,
                              checkpoint_every=args.checkpoint_every)
     from dacoop.viewer.cli import live_view_from_args
 
@@ -129,6 +130,9 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--teams", type=_team_sizes, metavar="N,N,...",
                     help="train for several team sizes: the environments get these sizes in turn "
                          "(e.g. 3,4,5,6; checkpoints are evaluated with --pursuers)")
+    tr.add_argument("--train-arenas", type=lambda text: tuple(text.split(",")), metavar="ARENA,ARENA,...",
+                    help="train in several arenas: the environments get these in turn (shipped names or "
+                         "files; checkpoints are evaluated in --arena)")
     tr.add_argument("--init", metavar="POLICY",
                     help="start from this policy's weights (a checkpoint or 'default') instead of fresh ones")
     tr.add_argument("--shield", action="store_true",

@@ -185,8 +185,11 @@ def report(args: argparse.Namespace) -> int:
             team = f"teams of {sizes} pursuers (checkpoints evaluated with {config['n_pursuers']})"
         start = f", from `{config['init']}`" if config.get("init") else ""
         start += ", acting through the safety shield" if config.get("shield") else ""
+        arena = f"arena {config['arena']}"
+        if config.get("train_arenas"):
+            arena = f"arenas {', '.join(config['train_arenas'])} (checkpoints evaluated in {config['arena']})"
         lines += [f"### {label}: `{run}`", "", f"recipe `{config['recipe']['name']}`, seed {config['seed']}, "
-                  f"arena {config['arena']}, {team}, {config['action_space']} actions{start}", "",
+                  f"{arena}, {team}, {config['action_space']} actions{start}", "",
                   "| episode | success | collision | time-out | wall time (s) |", "|---|---|---|---|---|"]
         for r in checkpoint_evals(run):
             e = r["eval"]

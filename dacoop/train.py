@@ -16,7 +16,8 @@ fine-tune it, usually with a lower epsilon and a learning rate that ``Recipe.lr_
 lowers as it goes; and either can train for several team sizes at once
 (``TrainConfig.teams``: each environment keeps one size, and each size has its own replay,
 since a team's observations are as wide as it is; each update draws its batch from one of
-them, in proportion to what they hold).
+them, in proportion to what they hold), or in several arenas (``TrainConfig.train_arenas``,
+one per environment in the same way, with one replay, since the observations are alike).
 
 A run folder holds ``config.json`` (everything needed to rerun it), ``metrics.jsonl`` (one
 line per episode, plus one per evaluation; the same as TensorBoard scalars in ``tensorboard/``
@@ -114,6 +115,9 @@ class TrainConfig:
     """Team sizes for a policy meant for several: environment e has teams[e % len(teams)]
     pursuers, and each size has its own replay (its observations are as wide as its team).
     Empty: every environment has n_pursuers. Checkpoints are evaluated with n_pursuers."""
+    train_arenas: tuple[str, ...] = ()
+    """Arenas to train in: environment e plays train_arenas[e % len(train_arenas)]. Empty: every
+    environment plays ``arena``. Checkpoints are evaluated in ``arena`` either way."""
     init: str | None = None
     """A policy file (or shipped name) whose weights start both networks, to fine-tune it;
     None: fresh weights."""
@@ -126,15 +130,26 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, data: dict) -> TrainConfig:
-        return cls(**{**data, "recipe": Recipe(**data["recipe"]), "teams": tuple(data.get("teams", ()))})
+        return cls(**{**data, "recipe": Recipe(**data["recipe"]), "teams": tuple(data.get("teams", ())),
+                      "train_arenas": tuple(data.get("train_arenas", ()))})
 
     def team_sizes(self) -> tuple[int, ...]:
         """The environments' team sizes, one per environment."""
         sizes = self.teams or (self.n_pursuers,)
-        if len(sizes) > self.recipe.n_envs:
-            raise ValueError(f"teams: {len(sizes)} team sizes, but the {self.recipe.name} recipe steps only "
-                             f"{self.recipe.n_envs} environment{'s' * (self.recipe.n_envs != 1)}")
-        return tuple(sizes[e % len(sizes)] for e in range(self.recipe.n_envs))
+        return self._in_turn(sizes, f"teams: {len(sizes)} team sizes")
+
+    def env_arenas(self) -> tuple[str, ...]:
+        """The environments' arenas, one per environment."""
+        arenas = self.train_arenas or (self.arena,)
+        return self._in_turn(arenas, f"train_arenas: {len(arenas)} arenas")
+
+    def _in_turn(self, values: tuple, what: str) -> tuple:
+        """values handed to the recipe's environments in turn; what names them in the error."""
+        n_envs = self.recipe.n_envs
+        if len(values) > n_envs:
+            raise ValueError(f"{what}, but the {self.recipe.name} recipe steps only "
+                             f"{n_envs} environment{'s' * (n_envs != 1)}")
+        return tuple(values[e % len(values)] for e in range(n_envs))
 
 
 class RunningStd:
@@ -281,8 +296,8 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
     torch.set_flush_denormal(True)
     # What can fail on bad input (arena, team sizes, the starting policy) comes before
     # anything is written, so a mistake leaves no half-made run folder behind.
-    envs = [PursuitEnv(config.arena, size, mode="train", action_space=config.action_space)
-            for size in config.team_sizes()]
+    envs = [PursuitEnv(arena, size, mode="train", action_space=config.action_space)
+            for arena, size in zip(config.env_arenas(), config.team_sizes())]
     resuming = resume and (run / "state" / "loop.json").exists()
     # (A resumed run's weights come from its state, not from config.init.)
     init = load_policy(config.init, expect=config.action_space) if config.init and not resuming else None

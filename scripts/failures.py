@@ -8,6 +8,11 @@ obstacle (its nearest obstacle point was a wall, not a captured teammate) is cou
 a captured teammate is an obstacle point at its centre, so along a wall, whose surface is
 nearer, it never becomes the nearest point before the two touch.
 
+It also counts where the colliding pursuers were, in squares of --cell metres: in arena (b)
+nearly all of them are in the dead-end corner left of the wall o6. And it says how each
+colliding pursuer chose its last heading: by the field, or by wall following with the side
+chosen by its heading or by F_in (and whether that side was to the left, -x).
+
 For every time-out it counts how many pursuers had captured, whether the ones still hunting
 ended within 0.5 m of the evader (stuck beside a stopped evader, as the safety shield's
 time-outs are) or farther, and whether the captured ones had left room for them on the
@@ -47,11 +52,13 @@ def main() -> None:
     parser.add_argument("--margin", type=float, default=0.01,
                         help="room on the capture ring counts where a robot keeps this much (m) from obstacles "
                              "and the others beyond contact (default 0.01, the shield's)")
+    parser.add_argument("--cell", type=float, default=0.25, help="side of the squares collisions are counted in (m)")
+    parser.add_argument("--places", type=int, default=5, help="how many of the commonest squares to print")
     args = parser.parse_args()
     spec = spec_from_args(args)
     controller = spec.build()
     env = PursuitEnv(args.arena, args.pursuers, mode="eval", action_space=spec.action_space())
-    outcomes, hits, cramped, stuck = Counter(), Counter(), Counter(), Counter()
+    outcomes, hits, cramped, stuck, places, steering = (Counter() for _ in range(6))
     for k in range(args.episodes):
         obs, _ = env.reset(seed=episode_seed(args.seed, k))
         room = None
@@ -86,12 +93,18 @@ def main() -> None:
                 what = "an obstacle"
             near = np.linalg.norm(s.pursuer_positions[i] - s.evader_position) < 0.5
             hits[(what, int(s.captured.sum()), "near the evader" if near else "away from it")] += 1
+            places[tuple(np.floor(s.pursuer_positions[i] / args.cell).astype(int))] += 1
+            steering[_steering(s, i)] += 1
     print(", ".join(f"{o} {n}" for o, n in outcomes.most_common()), f"in {args.episodes} episodes")
     print(f"the evader stopped where fewer than {env.n} pursuers fit on its capture ring in {cramped[True]} "
           f"of the {cramped[True] + cramped[False]} episodes with a capture")
     print("colliding pursuers, by what they hit, pursuers captured, and distance to the evader (0.5 m):")
     for (what, captured, where), n in sorted(hits.items(), key=lambda x: -x[1]):
         print(f"  {n:4d}  {what}, {captured} captured, {where}")
+    print(f"where they collided, the {args.places} commonest {args.cell:g} m squares:")
+    for (cx, cy), n in places.most_common(args.places):
+        print(f"  {n:4d}  x {cx * args.cell:.2f}-{(cx + 1) * args.cell:.2f} m, y {cy * args.cell:.2f}-{(cy + 1) * args.cell:.2f} m")
+    print("colliding pursuers, by their last decision: " + ", ".join(f"{n} {how}" for how, n in steering.most_common()))
     print("time-outs, by pursuers captured, where the ones still hunting ended, and whether the captured "
           "ones had left them room on the capture ring:")
     for (captured, where, room), n in sorted(stuck.items(), key=lambda x: -x[1]):
@@ -112,6 +125,15 @@ def ring_room(env: PursuitEnv, evader: np.ndarray, captured: np.ndarray, margin_
     for teammate in captured:
         free &= np.linalg.norm(ring - teammate, axis=1) >= gap_m
     return len(captured) + ring_capacity(free, 2.0 * np.arcsin(gap_m / (2.0 * ring_m)))
+
+
+def _steering(s, i: int) -> str:
+    """How pursuer i chose its last heading: the field, or wall following and what chose the side."""
+    if not s.wall_following[i]:
+        return "following the field"
+    side = "F_in" if s.wall_follow_by_teammates[i] else "its heading"
+    left = " (to the left)" if s.pursuer_headings[i][0] < -0.7 else ""
+    return f"wall-following, side by {side}{left}"
 
 
 def _is_virtual(point: np.ndarray, virtual_obstacles: np.ndarray) -> bool:

@@ -40,7 +40,7 @@ TRAINING = json.loads((ARENAS / "training.json").read_text())
 # --- the shipped arenas -------------------------------------------------------------------------
 
 def test_shipped_arenas_are_listed_and_declare_the_schema():
-    assert shipped_arenas() == ["training", "validation"]
+    assert shipped_arenas() == ["gap-left", "gap-middle", "staggered", "training", "validation"]
     for name in shipped_arenas():
         assert json.loads((ARENAS / f"{name}.json").read_text())["$schema"] == "./arena.schema.json"
 
@@ -246,7 +246,7 @@ def test_invalid_json_names_line_and_column(tmp_path):
 def test_missing_file_and_unknown_name(tmp_path):
     with pytest.raises(ArenaError, match=rf"^{tmp_path / 'nope.json'}: no such file$"):
         load_arena(tmp_path / "nope.json")
-    with pytest.raises(ArenaError, match=r"^lab: no shipped arena of that name; shipped: training, validation"):
+    with pytest.raises(ArenaError, match=r"^lab: no shipped arena of that name; shipped: gap-left, gap-middle, staggered, training, validation"):
         load_arena("lab")
     with pytest.raises(ArenaError, match="cannot read"):
         load_arena(tmp_path)

@@ -108,7 +108,7 @@ CASES = [
     (edit(["simulated_evader", "start_m"], [1.0, 5.2]),
      "simulated_evader.start_m: (1, 5.2) is not inside arena 'training'"),
     (edit(["arena"], "missing.json"), "arena: labs/missing.json: no such file"),
-    (edit(["arena"], "lab-floor"), "arena: lab-floor: no shipped arena of that name; shipped: training, validation"),
+    (edit(["arena"], "lab-floor"), "arena: lab-floor: no shipped arena of that name; shipped: gap-left, gap-middle, staggered, training, validation"),
     (edit(["loop_hz"], 0.5), "loop_hz: input should be greater than or equal to 1, got 0.5"),
     (edit(["safety", "tag_lost_s"], 0), "safety.tag_lost_s: input should be greater than 0, got 0"),
     (edit(["safety", "shield_margin_m"], 0.5), "safety.shield_margin_m: input should be less than or equal to 0.2"),

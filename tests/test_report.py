@@ -46,17 +46,20 @@ def test_report_writes_tables_and_figures_from_real_files(tmp_path):
     for figure in ("learning-curve.png", "pursuers.png", "arenas.png", "ablation.png"):
         assert (out / figure).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
-    # A run trained for several team sizes from a shipped policy says so.
-    config = json.loads((run / "config.json").read_text()) | {"teams": [3, 5], "init": "default"}
+    # A run trained for several team sizes, in several arenas, from a shipped policy says so.
+    config = json.loads((run / "config.json").read_text()) | {"teams": [3, 5], "init": "default",
+                                                               "train_arenas": ["training", "gap-left"]}
     (run / "config.json").write_text(json.dumps(config))
     assert args.run(args) == 0
-    assert ("recipe `fast`, seed 0, arena training, teams of 3, 5 pursuers (checkpoints evaluated with 3), "
-            "heading actions, from `default`") in (out / "results.md").read_text()
+    assert ("recipe `fast`, seed 0, arenas training, gap-left (checkpoints evaluated in training), "
+            "teams of 3, 5 pursuers (checkpoints evaluated with 3), heading actions, from `default`"
+            ) in (out / "results.md").read_text()
 
     # A shielded evaluation gets its own rows, compared with the paper's policy without one.
     assert "+ shield" not in text
     _evaluation(evals / "shield_policy-training-3.json", "policy + shield", "training", 3, ["success"] * 4)
-    (run / "config.json").write_text(json.dumps(config | {"teams": [], "init": None, "shield": True}))
+    (run / "config.json").write_text(json.dumps(config | {"teams": [], "init": None, "train_arenas": [],
+                                                          "shield": True}))
     assert args.run(args) == 0
     text = (out / "results.md").read_text()
     assert "| DACOOP + shield | 100.0 % (51.0-100.0) | 94 % | not run | 58 % |" in text

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 import torch
 
+from dacoop.arena import ArenaError
 from dacoop.train import RECIPES, NStep, RunningStd, TrainConfig, train
 
 TINY = dataclasses.replace(RECIPES["fast"], episodes=8, n_envs=2, replay_capacity=20_000, learning_starts=300,
@@ -180,9 +181,31 @@ def test_mixed_teams_keep_one_replay_per_team_size_and_resume_exactly(tmp_path):
         assert np.array_equal(a["obs"], b["obs"]) and np.array_equal(a["priorities"], b["priorities"])
 
 
+def test_environments_take_the_training_arenas_in_turn(tmp_path):
+    from unittest import mock
+
+    import dacoop.train
+
+    config = dataclasses.replace(_config(tmp_path / "run"), recipe=dataclasses.replace(TINY, episodes=2, n_envs=3),
+                                 train_arenas=("training", "gap-left"))
+    assert config.env_arenas() == ("training", "gap-left", "training")
+    assert dataclasses.replace(config, train_arenas=()).env_arenas() == ("training",) * 3
+    with mock.patch.object(dacoop.train, "PursuitEnv", wraps=dacoop.train.PursuitEnv) as built:
+        run = train(config, progress=False, compile=False)
+    assert [call.args[0] for call in built.call_args_list] == ["training", "gap-left", "training"]
+    assert TrainConfig.from_dict(json.loads((run / "config.json").read_text())) == config
+    # Checkpoints are evaluated in config.arena only, and say so.
+    from dacoop.policy import read_metadata
+
+    assert read_metadata(run / "last.pt").arena == "training"
+
+
 @pytest.mark.parametrize("change, error, message", [
     ({"recipe": RECIPES["paper"], "teams": (3, 4)}, ValueError,
      "teams: 2 team sizes, but the paper recipe steps only 1 environment$"),
+    ({"recipe": RECIPES["paper"], "train_arenas": ("training", "gap-left")}, ValueError,
+     "train_arenas: 2 arenas, but the paper recipe steps only 1 environment$"),
+    ({"train_arenas": ("training", "no-such")}, ArenaError, "no-such: no shipped arena of that name"),
     ({"init": "no/such.pt"}, FileNotFoundError, "no/such.pt: no such checkpoint"),
     ({"init": "d3qn"}, ValueError, "heading"),
     ({"recipe": dataclasses.replace(TINY, epsilon_start=1.5)}, ValueError,
@@ -229,13 +252,14 @@ def test_the_learning_rate_falls_linearly_over_the_episodes(tmp_path):
     assert rates[-1] < 1e-3
 
 
-def test_train_command_reads_team_sizes_and_names_a_bad_one(capsys):
+def test_train_command_reads_team_sizes_and_arenas_and_names_a_bad_size(capsys):
     from dacoop.cli import build_parser
 
     args = build_parser().parse_args(["train", "--teams", "3,4,5,6", "--init", "default", "--epsilon-start", "0.1",
                                       "--lr", "1e-4", "--lr-end", "1e-5", "--checkpoint-every", "250",
-                                      "--out", "runs/x"])
+                                      "--train-arenas", "training,gap-left", "--out", "runs/x"])
     assert (args.teams, args.init, args.epsilon_start) == ((3, 4, 5, 6), "default", 0.1)
+    assert args.train_arenas == ("training", "gap-left")
     assert (args.lr, args.lr_end, args.checkpoint_every) == (1e-4, 1e-5, 250)
     for bad, reason in (("3,x", "integers separated by commas, got '3,x'"), ("3,0", "at least 1, got '3,0'")):
         with pytest.raises(SystemExit):
