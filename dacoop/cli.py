@@ -82,6 +82,13 @@ def _team_sizes(text: str) -> tuple[int, ...]:
     return sizes
 
 
+def _arena_names(text: str) -> tuple[str, ...]:
+    names = tuple(part.strip() for part in text.split(","))
+    if not all(names):
+        raise argparse.ArgumentTypeError(f"arenas must be names or files separated by commas, got {text!r}")
+    return names
+
+
 def build_parser() -> argparse.ArgumentParser:
     from dacoop.controllers import add_controller_arguments
     from dacoop.report import add_report_parser
@@ -130,7 +137,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--teams", type=_team_sizes, metavar="N,N,...",
                     help="train for several team sizes: the environments get these sizes in turn "
                          "(e.g. 3,4,5,6; checkpoints are evaluated with --pursuers)")
-    tr.add_argument("--train-arenas", type=lambda text: tuple(text.split(",")), metavar="ARENA,ARENA,...",
+    tr.add_argument("--train-arenas", type=_arena_names, metavar="ARENA,ARENA,...",
                     help="train in several arenas: the environments get these in turn (shipped names or "
                          "files; checkpoints are evaluated in --arena)")
     tr.add_argument("--init", metavar="POLICY",

@@ -9,7 +9,7 @@ a captured teammate is an obstacle point at its centre, so along a wall, whose s
 nearer, it never becomes the nearest point before the two touch.
 
 It also counts where the colliding pursuers were, in squares of --cell metres: in arena (b)
-nearly all of them are in the dead-end corner left of the wall o6. And it says how each
+most of them are in or beside the dead-end corner left of the wall o6. And it says how each
 colliding pursuer chose its last heading: by the field, or by wall following with the side
 chosen by its heading or by F_in (and whether that side was to the left, -x).
 

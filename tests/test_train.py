@@ -265,6 +265,10 @@ def test_train_command_reads_team_sizes_and_arenas_and_names_a_bad_size(capsys):
         with pytest.raises(SystemExit):
             build_parser().parse_args(["train", "--teams", bad])
         assert f"argument --teams: team sizes must be {reason}" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        build_parser().parse_args(["train", "--train-arenas", "training,"])
+    assert "argument --train-arenas: arenas must be names or files separated by commas, got 'training,'" in (
+        capsys.readouterr().err)
 
 
 def test_a_shielded_run_acts_through_the_shield_and_says_so(tmp_path):
