@@ -15,6 +15,8 @@ import json
 import shlex
 from pathlib import Path
 
+import numpy as np
+
 
 # Spec section 8 (the paper's numbers).
 PAPER_CURVE = {"DACOOP": [16, 35, 75, 87, 89, 92, 94], "D3QN": [8, 17, 47, 78, 88, 93, 93]}
@@ -92,6 +94,38 @@ def bars(groups: list[str], series: dict[str, list[float | None]], title: str, o
     ax.legend(fontsize=8)
     ax.set_title(title)
     ax.grid(axis="y", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+
+
+def arena_map(arena, points: dict[str, np.ndarray], title: str, out: Path) -> None:
+    """The arena from above (walls, obstacles, spawn regions) with sets of points, (K, 2) each,
+    in metres, one colour per set (e.g. where pursuers collided, by what they hit)."""
+    from matplotlib.patches import Circle as Disc, Polygon as Outline, Rectangle
+
+    plt = _pyplot()
+    width, height = arena.size_m
+    fig, ax = plt.subplots(figsize=(4.2, 5.4))
+    ax.add_patch(Rectangle((0, 0), width, height, fill=False, edgecolor="black", linewidth=2))
+    for region, colour in ((arena.spawn.pursuers, "tab:blue"), (arena.spawn.evader, "gold")):
+        (x0, x1), (y0, y1) = region.x_m, region.y_m
+        ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, color=colour, alpha=0.15, linewidth=0))
+    for ob in arena.obstacles:
+        shape = Disc(ob.center_m, ob.radius_m) if ob.type == "circle" else Outline(ob.polygon_vertices())
+        shape.set_color("dimgrey")
+        ax.add_patch(shape)
+    for (label, xy), colour in zip(points.items(), ("tab:red", "tab:orange", "tab:purple", "tab:green")):
+        xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+        ax.scatter(xy[:, 0], xy[:, 1], s=6, color=colour, alpha=0.3, label=f"{label} ({len(xy)})")
+    ax.set_xlim(-0.05, width + 0.05)
+    ax.set_ylim(-0.05, height + 0.05)
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(title, fontsize=9)
+    if points:
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=2)
     fig.tight_layout()
     fig.savefig(out, dpi=120)
     plt.close(fig)

@@ -26,6 +26,7 @@ obstacles, each with --margin to spare (with none, a sliver of ring that only a 
 touching a wall and a teammate at once could take would count as room). Usage:
 
     python scripts/failures.py --policy default --arena training --pursuers 4 --episodes 100 --seed 1000
+    python scripts/failures.py --policy default --arena validation --episodes 1000 --seed 1000 --plot docs/collisions-b.png
     python scripts/failures.py --controller modified-apf --pursuers 4 --episodes 100 --seed 0
 """
 
@@ -33,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 from collections import Counter
+from pathlib import Path
 
 import numpy as np
 
@@ -40,6 +42,7 @@ from dacoop import PursuitEnv
 from dacoop.controllers import add_controller_arguments, spec_from_args
 from dacoop.endgame import ring_capacity
 from dacoop.evaluate import episode_seed
+from dacoop.report import arena_map
 
 
 def main() -> None:
@@ -54,11 +57,13 @@ def main() -> None:
                              "and the others beyond contact (default 0.01, the shield's)")
     parser.add_argument("--cell", type=float, default=0.25, help="side of the squares collisions are counted in (m)")
     parser.add_argument("--places", type=int, default=5, help="how many of the commonest squares to print")
+    parser.add_argument("--plot", metavar="PNG", help="also draw where the pursuers collided on the arena")
     args = parser.parse_args()
     spec = spec_from_args(args)
     controller = spec.build()
     env = PursuitEnv(args.arena, args.pursuers, mode="eval", action_space=spec.action_space())
     outcomes, hits, cramped, stuck, places, steering = (Counter() for _ in range(6))
+    spots: dict[str, list[np.ndarray]] = {}
     for k in range(args.episodes):
         obs, _ = env.reset(seed=episode_seed(args.seed, k))
         room = None
@@ -94,6 +99,8 @@ def main() -> None:
             near = np.linalg.norm(s.pursuer_positions[i] - s.evader_position) < 0.5
             hits[(what, int(s.captured.sum()), "near the evader" if near else "away from it")] += 1
             places[tuple(np.floor(s.pursuer_positions[i] / args.cell).astype(int))] += 1
+            spots.setdefault("hit a teammate" if "teammate" in what else "hit an obstacle", []).append(
+                s.pursuer_positions[i])
             steering[_steering(s, i)] += 1
     print(", ".join(f"{o} {n}" for o, n in outcomes.most_common()), f"in {args.episodes} episodes")
     print(f"the evader stopped where fewer than {env.n} pursuers fit on its capture ring in {cramped[True]} "
@@ -109,6 +116,13 @@ def main() -> None:
           "ones had left them room on the capture ring:")
     for (captured, where, room), n in sorted(stuck.items(), key=lambda x: -x[1]):
         print(f"  {n:4d}  {captured} captured, {where}, {room}")
+    if args.plot:
+        who = f"policy {spec.policy}" if spec.kind == "policy" else spec.kind
+        who += " + shield" * (spec.shield or spec.endgame) + " + endgame" * spec.endgame
+        title = (f"{who}, arena {env.arena.name}, {env.n} pursuers\nwhere pursuers collided, in "
+                 f"{outcomes['collision']} of {args.episodes} episodes (seed {args.seed})")
+        arena_map(env.arena, {k: np.array(v) for k, v in sorted(spots.items())}, title, Path(args.plot))
+        print(f"wrote {args.plot}")
 
 
 def ring_room(env: PursuitEnv, evader: np.ndarray, captured: np.ndarray, margin_m: float,

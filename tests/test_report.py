@@ -71,3 +71,27 @@ def test_report_writes_tables_and_figures_from_real_files(tmp_path):
     text = (out / "results.md").read_text()
     assert "| D3QN + shield + endgame | not run | 93 % | 100.0 % (51.0-100.0) | 40 % |" in text
     assert "3 pursuers, heading actions, acting through the safety shield" in text
+
+
+def test_arena_map_draws_the_points_over_the_arena(tmp_path):
+    import matplotlib.image
+
+    from dacoop.arena import load_arena
+    from dacoop.report import arena_map
+
+    arena = load_arena("validation")
+    bare, marked = tmp_path / "bare.png", tmp_path / "marked.png"
+    arena_map(arena, {}, "no points", bare)
+    # Twenty collisions in one spot, the corner left of o6: drawn over each other they are opaque.
+    arena_map(arena, {"hit an obstacle": [(0.1, 0.9)] * 20}, "twenty points", marked)
+
+    def red_pixels(path) -> int:
+        rgb = matplotlib.image.imread(path)[..., :3]
+        return int(((rgb[..., 0] - rgb[..., 1] > 0.5) & (rgb[..., 0] - rgb[..., 2] > 0.5)).sum())
+
+    assert bare.read_bytes()[:8] == marked.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert red_pixels(bare) == 0  # walls grey, spawn regions pale: nothing red without points
+    assert red_pixels(marked) > 10
+    # The obstacle o6 is drawn: dim grey pixels, in both.
+    grey = matplotlib.image.imread(bare)[..., :3]
+    assert (abs(grey - 105 / 255).max(axis=2) < 0.02).sum() > 500
