@@ -238,7 +238,7 @@ class PursuitEnv:
         # The step works on plain Python numbers (positions and headings as complex x + iy,
         # flags as bools) and builds arrays only for what it returns: for a handful of pursuers
         # one numpy call costs more than the arithmetic it would replace.
-        world, n = self.world, self.n
+        world = self.world
         captured = self._captured
         active = [not done for done in captured]
         old_hs = self._hs

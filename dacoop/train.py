@@ -47,7 +47,7 @@ from dacoop.env import PursuitEnv
 from dacoop.evaluate import OUTCOMES, EnvSpec, EpisodeResult, EvalResult, episode_seed, play_episode
 from dacoop.learner import D3QNLearner
 from dacoop.policy import (
-    Policy, PolicyController, PolicyMetadata, QNetwork, epsilon_greedy, load_policy, save_checkpoint,
+    Policy, PolicyController, PolicyMetadata, epsilon_greedy, load_policy, save_checkpoint,
 )
 from dacoop.replay import PrioritizedReplay, atomic_file
 from dacoop.shield import ShieldParams, shield_actions
