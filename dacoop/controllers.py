@@ -89,6 +89,12 @@ class ControllerSpec:
                                     endgame if self.endgame else None)
         raise ValueError(f"unknown controller {self.kind!r}; choose one of {CONTROLLERS}")
 
+    @property
+    def label(self) -> str:
+        """A short name for figures and tables: "policy default + shield", "modified-apf"."""
+        name = f"policy {self.policy}" if self.kind == "policy" else self.kind
+        return name + " + shield" * (self.shield or self.endgame) + " + endgame" * self.endgame
+
     def action_space(self) -> str:
         """The environment action space this controller needs."""
         if self.kind != "policy":

@@ -58,7 +58,7 @@ def main() -> None:
     parser.add_argument("--out", default="runs/arena-b-variants", help="folder for the variant arena files")
     args = parser.parse_args()
     spec = spec_from_args(args)
-    print(f"{spec.kind} {spec.policy if spec.kind == 'policy' else ''}, {args.episodes} episodes each "
+    print(f"{spec.label}, {args.episodes} episodes each "
           f"(seed {args.seed}), 3 pursuers:")
     for path, what in write_variants(Path(args.out)):
         result = evaluate(EnvSpec(str(path), None, "eval", spec.action_space()), spec, args.episodes, args.seed,

@@ -117,9 +117,7 @@ def main() -> None:
     for (captured, where, room), n in sorted(stuck.items(), key=lambda x: -x[1]):
         print(f"  {n:4d}  {captured} captured, {where}, {room}")
     if args.plot:
-        who = f"policy {spec.policy}" if spec.kind == "policy" else spec.kind
-        who += " + shield" * (spec.shield or spec.endgame) + " + endgame" * spec.endgame
-        title = (f"{who}, arena {env.arena.name}, {env.n} pursuers\nwhere pursuers collided, in "
+        title = (f"{spec.label}, arena {env.arena.name}, {env.n} pursuers\nwhere pursuers collided, in "
                  f"{outcomes['collision']} of {args.episodes} episodes (seed {args.seed})")
         arena_map(env.arena, {k: np.array(v) for k, v in sorted(spots.items())}, title, Path(args.plot))
         print(f"wrote {args.plot}")

@@ -36,6 +36,14 @@ def test_results_do_not_depend_on_the_number_of_workers():
     assert one.episodes == two.episodes
 
 
+def test_controller_labels_name_the_kind_the_policy_and_the_layers():
+    assert ControllerSpec("modified-apf").label == "modified-apf"
+    assert ControllerSpec("policy", policy="d3qn").label == "policy d3qn"
+    assert ControllerSpec("policy", shield=True).label == "policy default + shield"
+    # The endgame planner acts through the shield, so both are named.
+    assert ControllerSpec("policy", endgame=True).label == "policy default + shield + endgame"
+
+
 def test_modified_apf_scales_parameters_linearly_with_distance():
     env = PursuitEnv(make_arena(), n_pursuers=2)
     obs, _ = env.reset(seed=0, options={"pursuers": [[1.8, 0.5], [1.8, 3.5]], "evader": [1.8, 4.5]})
