@@ -11,6 +11,7 @@ shield_policy, shield_d3qn (the same through the safety shield), endgame_policy,
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import shlex
 from pathlib import Path
@@ -115,7 +116,8 @@ def arena_map(arena, points: dict[str, np.ndarray], title: str, out: Path) -> No
         shape = Disc(ob.center_m, ob.radius_m) if ob.type == "circle" else Outline(ob.polygon_vertices())
         shape.set_color("dimgrey")
         ax.add_patch(shape)
-    for (label, xy), colour in zip(points.items(), ("tab:red", "tab:orange", "tab:purple", "tab:green")):
+    colours = itertools.cycle(("tab:red", "tab:orange", "tab:purple", "tab:green"))  # a fifth set is not left out
+    for (label, xy), colour in zip(points.items(), colours):
         xy = np.asarray(xy, dtype=float).reshape(-1, 2)
         ax.scatter(xy[:, 0], xy[:, 1], s=6, color=colour, alpha=0.3, label=f"{label} ({len(xy)})")
     ax.set_xlim(-0.05, width + 0.05)

@@ -90,7 +90,8 @@ def main() -> None:
         gaps = np.linalg.norm(s.pursuer_positions[:, None] - s.pursuer_positions[None], axis=2) + np.diag(
             np.full(env.n, np.inf))
         for i in np.flatnonzero(s.collided):
-            if info["reward_terms"]["teammate"][i] < 0:
+            hit_teammate = info["reward_terms"]["teammate"][i] < 0
+            if hit_teammate:
                 what = "a captured teammate" if s.captured[gaps[i].argmin()] else "an active teammate"
                 if s.wall_following[i] and not _is_virtual(before.nearest_obstacle_points[i], before.virtual_obstacles):
                     what += " while wall-following a wall"
@@ -99,8 +100,7 @@ def main() -> None:
             near = np.linalg.norm(s.pursuer_positions[i] - s.evader_position) < 0.5
             hits[(what, int(s.captured.sum()), "near the evader" if near else "away from it")] += 1
             places[tuple(np.floor(s.pursuer_positions[i] / args.cell).astype(int))] += 1
-            spots.setdefault("hit a teammate" if "teammate" in what else "hit an obstacle", []).append(
-                s.pursuer_positions[i])
+            spots.setdefault("hit a teammate" if hit_teammate else "hit an obstacle", []).append(s.pursuer_positions[i])
             steering[_steering(s, i)] += 1
     print(", ".join(f"{o} {n}" for o, n in outcomes.most_common()), f"in {args.episodes} episodes")
     print(f"the evader stopped where fewer than {env.n} pursuers fit on its capture ring in {cramped[True]} "
@@ -110,7 +110,8 @@ def main() -> None:
         print(f"  {n:4d}  {what}, {captured} captured, {where}")
     print(f"where they collided, the {args.places} commonest {args.cell:g} m squares:")
     for (cx, cy), n in places.most_common(args.places):
-        print(f"  {n:4d}  x {cx * args.cell:.2f}-{(cx + 1) * args.cell:.2f} m, y {cy * args.cell:.2f}-{(cy + 1) * args.cell:.2f} m")
+        x0, y0 = cx * args.cell, cy * args.cell
+        print(f"  {n:4d}  x {x0:.2f}-{x0 + args.cell:.2f} m, y {y0:.2f}-{y0 + args.cell:.2f} m")
     print("colliding pursuers, by their last decision: " + ", ".join(f"{n} {how}" for how, n in steering.most_common()))
     print("time-outs, by pursuers captured, where the ones still hunting ended, and whether the captured "
           "ones had left them room on the capture ring:")

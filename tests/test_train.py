@@ -251,7 +251,7 @@ def test_the_learning_rate_falls_linearly_over_the_episodes(tmp_path):
     assert rates[-1] < 1e-3
 
 
-def test_train_command_reads_team_sizes_and_arenas_and_names_a_bad_size(capsys):
+def test_train_command_reads_team_sizes_and_arenas_and_names_bad_ones(capsys):
     from dacoop.cli import build_parser
 
     args = build_parser().parse_args(["train", "--teams", "3,4,5,6", "--init", "default", "--epsilon-start", "0.1",
