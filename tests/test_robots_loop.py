@@ -190,6 +190,41 @@ def test_contacts_from_tracked_distances():
     assert not contacts.obstacle.any() and not contacts.teammate.any()
 
 
+def test_a_robot_told_to_stop_is_taken_to_be_where_it_stopped_not_carried_on_by_its_track():
+    backend, world, clock = make_backend()
+    backend.reset(np.array(list(START.values())), np.array([1.8, 4.5]))
+    up = np.array([[0.0, 0.3], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]])
+    for _ in range(10):
+        backend.step(up, DT)
+    assert backend.tracker.tracks[1].vy_mps == pytest.approx(0.3, abs=1e-3)
+
+    # Stopped, and no frame of it in the next tick: the newest shows it moving, LATENCY_S
+    # before the Stop. Its track would carry it 0.3 m/s * DT past where it stopped.
+    world.hidden = {1}
+    backend.step(np.zeros((4, 2)), DT)
+    track = backend.tracker.tracks[1]
+    assert track.pose_at(clock.now)[1] - world.pose[1][1] == pytest.approx(0.3 * DT, abs=1e-3)
+    np.testing.assert_allclose(backend.positions[0], world.pose[1], atol=1e-3)
+    # Seen again, standing: where the frame shows it, although the track's velocity lags.
+    world.hidden = set()
+    backend.step(np.zeros((4, 2)), DT)
+    track = backend.tracker.tracks[1]
+    assert track.pose_at(clock.now)[1] - world.pose[1][1] > 0.005
+    np.testing.assert_allclose(backend.positions[0], world.pose[1], atol=1e-9)
+
+    # Moving again: the track is extrapolated to decision time as before.
+    for _ in range(3):
+        backend.step(up, DT)
+    np.testing.assert_allclose(backend.positions[0], backend.tracker.poses_at(clock.now)[1][:2], atol=1e-12)
+    # The e-stop, from an operator's thread between ticks, counts from when it was pressed.
+    pressed_at = world.pose[1].copy()
+    backend.estop()
+    world.hidden = {1}
+    backend.step(up, DT)
+    np.testing.assert_allclose(world.pose[1], pressed_at)
+    np.testing.assert_allclose(backend.positions[0], pressed_at, atol=1e-3)
+
+
 def test_real_robots_cannot_be_placed():
     backend, _, _ = make_backend()
     with pytest.raises(ValueError, match=r"robot 1 is at \[1.0, 0.5\].*cannot be placed"):

@@ -168,6 +168,24 @@ def test_tracker_learns_constant_velocity():
         tracker.update([], 0.5)
 
 
+def test_a_difference_over_a_few_milliseconds_does_not_throw_the_velocity():
+    # 0.3 m/s along x, seen at 15 Hz; then a frame 3 ms after the last, 5 mm off (tag noise).
+    tracker = Tracker([RobotTag(3, 13)], velocity_gain=0.5, velocity_baseline_s=0.05)
+    for k in range(10):
+        t = k / 15
+        tracks = tracker.update([PoseEstimate(3, 1.0 + 0.3 * t, 2.0, 0.0, t)], t)
+    assert tracks[3].vx_mps == pytest.approx(0.3)
+    t = 9 / 15 + 0.003
+    track = tracker.update([PoseEstimate(3, 1.0 + 0.3 * t + 0.005, 2.0, 0.0, t)], t)[3]
+    # The difference says (0.0009 + 0.005) m / 0.003 s = 1.97 m/s. At full gain the velocity
+    # would be 1.13 m/s; a 3 ms baseline has 3/50 of the gain: 0.3 + 0.03 * 1.67 = 0.35 m/s.
+    assert track.vx_mps == pytest.approx(0.3 + 0.5 * 0.06 * (0.0059 / 0.003 - 0.3), rel=1e-6)
+    # A tick later the track is within 1 cm of the robot, not 6 cm ahead of it.
+    assert track.pose_at(t + 1 / 15)[0] - (1.0 + 0.3 * (t + 1 / 15)) < 0.01
+    with pytest.raises(ValueError, match="velocity_baseline_s must be positive"):
+        Tracker([RobotTag(3, 13)], velocity_baseline_s=0.0)
+
+
 def test_fusion_at_a_common_time(rig, detector):
     """Camera 1 captures 33 ms after camera 0, the robot moves at 0.3 m/s, and the tracker
     fuses 50 ms after camera 0's capture. Averaging the two estimates as they are is about

@@ -37,7 +37,7 @@ from dacoop.arena import Arena
 from dacoop.physics import Contacts, Physics
 from dacoop.robots.camera import CameraError, FrameSource
 from dacoop.robots.tags import TagDetector
-from dacoop.robots.tracking import (CameraModel, CameraPose, PoseEstimate, ReferenceTag, RobotTag, Tracker,
+from dacoop.robots.tracking import (CameraModel, CameraPose, PoseEstimate, ReferenceTag, RobotTag, Track, Tracker,
                                     TrackingError, robot_poses, solve_camera_pose)
 
 TAG_LOST = "tag lost"
@@ -261,10 +261,12 @@ class RobotBackend:
         self.positions = np.zeros((self.n_pursuers + 1, 2))
         self.manual: frozenset[int | str] = frozenset()
         """Agents under teleop in the coming step (set by the loop)."""
-        self._lock = threading.Lock()  # guards the e-stop and area latches (operator threads)
+        self._lock = threading.Lock()  # guards the e-stop and area latches and the stop times (operator threads)
         self._estopped = False
         self._left_area: set[int] = set()
         self._holds: dict[int, str | None] = {r.robot_id: None for r in self.robots}
+        self._stopped_s: dict[int, float] = {}
+        """Per robot told to stand still (Stop or EStop since its last heading): when it first was."""
         self._deadline: float | None = None
         self._last_sense_s: float | None = None
         self._fresh_capture_s: float | None = None
@@ -369,6 +371,9 @@ class RobotBackend:
         """Latch the e-stop and send EStop to every robot now (any thread)."""
         with self._lock:
             self._estopped = True
+            now = self.clock()
+            for robot in self.robots:
+                self._stopped_s.setdefault(robot.robot_id, now)
         self.link.estop()
 
     def release(self) -> None:
@@ -425,12 +430,18 @@ class RobotBackend:
             self._holds[rid] = hold
             vx, vy = velocities[agent]
             speed = min(math.hypot(vx, vy), self.limits.max_speed_mps)
+            still = hold is not None or speed <= 1e-9
             if hold == ESTOP:
                 self.link.estop(rid)
-            elif hold is not None or speed <= 1e-9:
+            elif still:
                 self.link.stop(rid)
             else:
                 self.link.send_heading(rid, math.atan2(vy, vx), speed)
+            with self._lock:
+                if still:
+                    self._stopped_s.setdefault(rid, now)
+                else:
+                    self._stopped_s.pop(rid, None)
         sent_s = self.clock()
         if self._fresh_capture_s is not None:
             self.latencies_s.append(sent_s - self._fresh_capture_s)
@@ -449,8 +460,7 @@ class RobotBackend:
             track = tracks.get(robot.robot_id)
             if track is None:
                 continue
-            # A lost robot has been stopped: extrapolate no further than when that happened.
-            positions[agent] = track.pose_at(min(now, track.last_seen_s + self.limits.tag_lost_s))[:2]
+            positions[agent] = self.tracked_pose(track, now)[:2]
             if now - track.last_seen_s <= self.limits.tag_lost_s:
                 fresh.append(agent)
         outside = ~inside_safe_area(positions, self.arena.size_m, self.limits.safe_margin_m)
@@ -466,6 +476,18 @@ class RobotBackend:
         self.positions = positions
         if self.observer is not None:
             self.observer(now, estimates)
+
+    def tracked_pose(self, track: Track, now: float) -> tuple[float, float, float]:
+        """Where the loop takes a tracked robot to be at now: its track extrapolated to now, but
+        no further than when the robot was told to stand still (it halts then, while the
+        track's velocity, a running mean, would carry it on for a few frames), nor than
+        tag_lost_s past its last sighting (a lost robot has been stopped by then)."""
+        until = min(now, track.last_seen_s + self.limits.tag_lost_s)
+        with self._lock:
+            stopped_s = self._stopped_s.get(track.robot_id)
+        if stopped_s is not None:
+            until = min(until, max(track.last_seen_s, stopped_s))
+        return track.pose_at(until)
 
     def _contacts(self) -> Contacts:
         n = self.n_pursuers

@@ -23,7 +23,8 @@ Faults (`Fault.parse("drop-port:3:1.5:p0")`, kind[:start_s[:duration_s[:target]]
 
 The report gives the outcome; the pose error against the fake robots' true poses (RMS, metres
 and degrees) of the tracker (each fused track at its time), of each camera's estimates, and
-of the tracks extrapolated to decision time (robots seen within the last two frames; this
+of the tracks extrapolated to decision time as the loop uses them (no further than a robot's
+Stop: `RobotBackend.tracked_pose`; robots seen within the last two frames; this
 one also holds the robots' turns during the latency, and the fake robots' own stepping: they
 move every 5 ms, later when the machine is busy); the loop rate; frames, commands and bad
 frames; latency; and per fault what happened.
@@ -361,7 +362,8 @@ class Simulation:
                     by_robot.setdefault(e.robot_id, []).append((e, truth))
         if self.session is None or self.session.started_s is None:
             return
-        tracks = self.session.backend.tracker.tracks
+        backend = self.session.backend
+        tracks = backend.tracker.tracks
         for robot_id, seen in by_robot.items():
             # A track fuses its estimates at their weighted mean capture time; the truth then is,
             # over a frame period, the same weighted mean of the truths at their capture times.
@@ -376,7 +378,7 @@ class Simulation:
         truth_now = self.truth()
         for robot_id, track in tracks.items():
             if now - track.last_seen_s <= _FRESH_FRAMES / self.lab.loop_hz:
-                self._predicted_errors.append(_pose_error(track.pose_at(now), truth_now[robot_id]))
+                self._predicted_errors.append(_pose_error(backend.tracked_pose(track, now), truth_now[robot_id]))
 
     def _tick(self, session: Session) -> None:
         t = session.elapsed_s

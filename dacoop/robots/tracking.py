@@ -320,17 +320,25 @@ class Tracker:
     each estimate there at constant velocity and averaging is then the plain weighted
     average, so the fused position does not depend on the velocity estimate, and the
     velocity (a running finite difference of fused positions, velocity_gain the weight of
-    each new one) does not feed back on itself. `poses_at(t)` or `Track.pose_at(t)` bring
+    each new one) does not feed back on itself. A difference over less than
+    velocity_baseline_s weighs proportionally less: the position noise it divides by dt
+    grows as 1/dt, and two cameras' frames a few milliseconds apart, fused in consecutive
+    ticks, once gave a robot driving at 0.3 m/s a velocity of 2 m/s (and a track 18 cm
+    ahead of it a tick later). `poses_at(t)` or `Track.pose_at(t)` bring
     the tracks to the time they are needed. Estimates no newer than a track's are ignored;
     a robot unseen for longer than lost_after_s restarts with zero velocity, since
     extrapolating an old velocity over a long gap is worse than none.
     """
 
-    def __init__(self, robots: Iterable[RobotTag], velocity_gain: float = 0.5, lost_after_s: float = 0.5):
+    def __init__(self, robots: Iterable[RobotTag], velocity_gain: float = 0.5, lost_after_s: float = 0.5,
+                 velocity_baseline_s: float = 0.05):
         if not 0.0 < velocity_gain <= 1.0:
             raise ValueError(f"velocity_gain must be in (0, 1], got {velocity_gain}")
+        if not velocity_baseline_s > 0.0:
+            raise ValueError(f"velocity_baseline_s must be positive, got {velocity_baseline_s}")
         self.robot_ids = frozenset(robot.robot_id for robot in robots)
         self.velocity_gain = velocity_gain
+        self.velocity_baseline_s = velocity_baseline_s
         self.lost_after_s = lost_after_s
         self._tracks: dict[int, Track] = {}
         self._time_s: float | None = None
@@ -373,7 +381,7 @@ class Tracker:
         dt = seen_s - track.last_seen_s
         measured = np.array([(x - track.x_m) / dt, (y - track.y_m) / dt,
                              float(wrap_angle(heading - track.heading_rad)) / dt])
-        gain = 1.0 if track.times_seen == 1 else self.velocity_gain
+        gain = (1.0 if track.times_seen == 1 else self.velocity_gain) * min(1.0, dt / self.velocity_baseline_s)
         vx, vy, turn_rate = (1 - gain) * np.array(track.velocity) + gain * measured
         return Track(robot_id, x, y, heading, float(vx), float(vy), float(turn_rate), seen_s, time_s,
                      track.times_seen + 1)
