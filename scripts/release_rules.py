@@ -5,12 +5,18 @@ finite and repulsive at any distance. The authors' release moves robots by veloc
 with nothing solid, so a robot may overlap a wall; it applies the law as written, which
 changes sign once the evader's centre is within a robot radius of a wall point and then
 pulls it in; and it freezes the evader for good once its centre is within 0.03 m of an
-obstacle point. This script plays the episodes of `dacoop eval` (same seeds) three ways:
+obstacle point. This script plays the episodes of `dacoop eval` (same seeds) four ways:
 
 - simulator: as shipped;
 - kinematic: robots move by velocity * dt with no contact solving, so a collision is the
   distance test alone (a centre within 0.1 m of an obstacle or 0.2 m of a teammate);
-- release: kinematic, and the evader's law and freeze as the release has them.
+- release: kinematic, and the evader's law and freeze as the release has them;
+- release, counted as theirs: as release, and a collision counted as the authors' evaluation
+  script (`Codes/validation_batch.py`) counts it: it does not end the episode; the pursuer
+  stands still while its distance test holds (for good against a wall or a teammate that
+  stands too), and the episode succeeds if every pursuer captures before step 1000. (Their
+  script also makes such a pursuer an obstacle point for the others and widens everyone's
+  capture distance to 0.3 m while it stands; those two are left out here.)
 
     python scripts/release_rules.py --episodes 1000 --seed 1000
 """
@@ -55,15 +61,28 @@ class ReleaseEnv(PursuitEnv):
     """Kinematic robots; with evader_law, the evader frozen within FREEZE_M of an obstacle
     point (its obstacle law is release_gain while play() runs it)."""
 
-    def __init__(self, arena: str, n_pursuers: int | None, evader_law: bool, **kwargs):
+    def __init__(self, arena: str, n_pursuers: int | None, evader_law: bool, their_count: bool = False, **kwargs):
         super().__init__(arena, n_pursuers, **kwargs)
         self.physics = KinematicPhysics(self.arena, self.n, self.world.robot_radius_m)
-        self.evader_law = evader_law
+        self.evader_law, self.their_count = evader_law, their_count
         self.froze = False
+        self.standing: list[int] = []
+        """With their_count: the pursuers that collided in the last step, held still in the next."""
 
     def reset(self, seed=None, options=None):
-        self.froze = False
+        self.froze, self.standing = False, []
         return super().reset(seed, options)
+
+    def _advance(self, hs, overrides, corrections=None):
+        if not self.their_count:
+            return super()._advance(hs, overrides, corrections)
+        held = {i: (0.0, 0.0) for i in self.standing}
+        obs, rewards, terminated, truncated, info = super()._advance(hs, {**held, **(overrides or {})}, corrections)
+        self.standing = np.flatnonzero(self.collided).tolist()
+        if self.outcome == "collision":
+            self.outcome = info["outcome"] = "timeout" if self.step_count >= self.world.max_steps else None
+            terminated, truncated = False, self.outcome == "timeout"
+        return obs, rewards, terminated, truncated, info
 
     def _evader_velocity(self) -> list[float]:
         if self.evader_law and not self._any_captured:
@@ -101,13 +120,14 @@ def main() -> None:
         "simulator": PursuitEnv(args.arena, args.pursuers, **common),
         "kinematic": ReleaseEnv(args.arena, args.pursuers, evader_law=False, **common),
         "release": ReleaseEnv(args.arena, args.pursuers, evader_law=True, **common),
+        "release, counted as theirs": ReleaseEnv(args.arena, args.pursuers, evader_law=True, their_count=True, **common),
     }
     for rules, env in envs.items():
         result, froze = play(env, controller, args.seed, args.episodes)
         rates = ", ".join(f"{o} {100 * result.rate(o):.1f} %" for o in OUTCOMES)
         steps = result.mean_capture_steps()
         mean = "-" if steps is None else f"{steps:.1f}"
-        print(f"  {rules:9s}  {rates}, mean capture time {mean} steps, evader frozen in {froze} episodes")
+        print(f"  {rules:26s}  {rates}, mean capture time {mean} steps, evader frozen in {froze} episodes")
 
 
 if __name__ == "__main__":
