@@ -263,7 +263,9 @@ def test_fixed_arena_file_reloads_at_the_next_episode(page, viewer, arena_file):
     wait_until(lambda: len(viewer.env.arena.obstacles) == 6, what="the new arena")
     page.wait_for_function("window.__viserMutable.nodeRefFromName['/arena/obstacles/5'] !== undefined",
                            timeout=10_000)
-    np.testing.assert_allclose(browser_xy(page, "/arena/obstacles/5"), (0.5, 2.5), atol=1e-6)
+    # The node can exist a moment before its position arrives.
+    wait_until(lambda: np.allclose(browser_xy(page, "/arena/obstacles/5"), (0.5, 2.5), atol=1e-6),
+               what="the post at (0.5, 2.5) in the browser")
     assert "arena file error" not in viewer._panel_text()
 
 
