@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from dacoop.arguments import count, seed
+
 # (eta, lambda) when not given: the APF example, and for the modified APF the best
 # initial pair of the 24 (scripts/sweep_apf.py, 60 episodes a pair, seed 100: 16.7 %).
 
@@ -34,16 +36,14 @@ def _eval(args: argparse.Namespace) -> int:
 
 def _train(args: argparse.Namespace) -> int:
     import dataclasses
-    import json
-    from pathlib import Path
 
-    from dacoop.train import RECIPES, TrainConfig, train
+    from dacoop.train import RECIPES, TrainConfig, load_config, train
 
     overrides = (("episodes", args.episodes), ("updates_per_step", args.updates_per_step),
                  ("epsilon_start", args.epsilon_start), ("lr", args.lr), ("lr_end", args.lr_end))
     changes = {k: v for k, v in overrides if v is not None}
     if args.resume:
-        config = TrainConfig.from_dict(json.loads((Path(args.resume) / "config.json").read_text()))
+        config = load_config(args.resume)
         config = dataclasses.replace(config, out=args.resume, recipe=dataclasses.replace(config.recipe, **changes))
     else:
         if not args.out:
@@ -109,9 +109,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_controller_arguments(ev, "policy", "default: the learned policy given by --policy")
     ev.add_argument("--arena", default="training", help="shipped arena name or JSON file")
     ev.add_argument("--pursuers", type=int, default=None, help="number of pursuers (default: the arena's)")
-    ev.add_argument("--episodes", type=int, default=1000)
-    ev.add_argument("--seed", type=int, default=0)
-    ev.add_argument("--workers", type=int, default=1, help="worker processes")
+    ev.add_argument("--episodes", type=count, default=1000)
+    ev.add_argument("--seed", type=seed, default=0)
+    ev.add_argument("--workers", type=count, default=1, help="worker processes")
     ev.add_argument("--json", help="also write the numbers to this JSON file")
     ev.add_argument("--quiet", action="store_true", help="no progress bar")
     add_view_arguments(ev)
@@ -146,7 +146,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="act through the safety shield (dacoop.shield) while training and evaluating checkpoints")
     tr.add_argument("--out", help="run folder (created)")
     tr.add_argument("--resume", metavar="RUN", help="continue the run in this folder")
-    tr.add_argument("--seed", type=int, default=0)
+    tr.add_argument("--seed", type=seed, default=0)
     add_view_arguments(tr)
     tr.add_argument("--quiet", action="store_true", help="no progress bar")
     tr.add_argument("--threads", type=int, default=1,
@@ -172,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.run(args)
-    except (ValueError, FileNotFoundError, RuntimeError) as e:
+    except (ValueError, OSError, RuntimeError) as e:
         print(f"dacoop {args.command}: error: {e}", file=sys.stderr)
         return 1
 

@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from dacoop.arguments import non_negative
 from dacoop.endgame import EndgameParams
 from dacoop.shield import ShieldParams
 
@@ -122,8 +123,8 @@ def add_controller_arguments(parser, default: str | None, default_help: str) -> 
     parser.add_argument("--controller", choices=CONTROLLERS, default=default, help=f"pursuer controller ({default_help})")
     parser.add_argument("--policy", default="default", help="checkpoint path, or 'default' for the shipped DACOOP policy")
     eta, lam = (", ".join(f"{kind} {pair[i]:g}" for kind, pair in DEFAULT_PARAMETERS.items()) for i in (0, 1))
-    parser.add_argument("--eta", type=float, help=f"APF obstacle gain eta (default: {eta})")
-    parser.add_argument("--lambda", dest="lam", type=float, help=f"APF teammate parameter lambda in m (default: {lam})")
+    parser.add_argument("--eta", type=non_negative, help=f"APF obstacle gain eta (default: {eta})")
+    parser.add_argument("--lambda", dest="lam", type=non_negative, help=f"APF teammate parameter lambda in m (default: {lam})")
     parser.add_argument("--shield", action="store_true",
                         help="a learned policy takes its best action that is safe one step ahead (dacoop.shield; "
                              "not part of DACOOP)")

@@ -22,7 +22,6 @@ import dataclasses
 import datetime
 import importlib.resources
 import os
-import pickle
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -335,8 +334,8 @@ def save_checkpoint(path: str | os.PathLike, network: QNetwork, metadata: Policy
 def _read(path: str | os.PathLike) -> dict[str, Any]:
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
-    except (RuntimeError, EOFError, ValueError, pickle.UnpicklingError) as e:
-        raise CheckpointMismatch(f"{path}: not a readable checkpoint ({e})") from e
+    except Exception as e:  # what is not a checkpoint fails in many ways: IndexError for text, OSError for a folder
+        raise CheckpointMismatch(f"{path}: not a readable checkpoint ({type(e).__name__}: {e})") from e
     if not isinstance(data, dict) or data.keys() != {"metadata", "network"}:
         raise CheckpointMismatch(f"{path}: not a dacoop checkpoint (expected keys metadata, network)")
     return data

@@ -163,17 +163,28 @@ def pct(summary: dict | None) -> str:
 
 def add_report_parser(subparsers) -> None:
     parser = subparsers.add_parser("report", help="turn runs and evaluations into docs/results.md with figures")
-    parser.add_argument("--run", dest="runs", action="append", default=[], help="LABEL=RUN_FOLDER (repeatable)")
+    parser.add_argument("--run", dest="runs", action="append", type=_labelled_run, default=[],
+                        help="LABEL=RUN_FOLDER (repeatable)")
     parser.add_argument("--evals", default="runs/eval", help="folder of `dacoop eval --json` files")
     parser.add_argument("--ablation", help="ablation.json written by scripts/ablate_fast.py")
     parser.add_argument("--out", default="docs")
     parser.set_defaults(run=report)
 
 
+def _labelled_run(text: str) -> tuple[str, Path]:
+    label, equals, folder = text.partition("=")
+    if not (label and equals and folder):
+        raise argparse.ArgumentTypeError(f"need LABEL=RUN_FOLDER, got {text!r}")
+    return label, Path(folder)
+
+
 def report(args: argparse.Namespace) -> int:
+    from dacoop.train import load_config
+
+    runs = dict(args.runs)
+    configs = {label: load_config(run) for label, run in runs.items()}  # before anything is written
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    runs = {label: Path(path) for label, path in (r.split("=", 1) for r in args.runs)}
     evals = load_evals(Path(args.evals))
 
     apf = evals.get(("modified", "training", 3))
@@ -194,7 +205,8 @@ def report(args: argparse.Namespace) -> int:
     bars(["arena (a) training", "arena (b) validation"], arena_series, "3 pursuers: training against validation arena",
          out / "arenas.png")
 
-    command = ["dacoop", "report", *(x for r in args.runs for x in ("--run", r)), "--evals", args.evals]
+    command = ["dacoop", "report", *(x for label, run in args.runs for x in ("--run", f"{label}={run}")),
+               "--evals", args.evals]
     if args.ablation:
         command += ["--ablation", args.ablation]
     lines = ["# Results", "", f"Made by `{shlex.join(command)}`. Success rates over 1000 evaluation episodes with 95 % intervals "
@@ -214,18 +226,18 @@ def report(args: argparse.Namespace) -> int:
               "Each point is a checkpoint's greedy success over the run's own evaluation episodes "
               "(100 unless the run says otherwise, seeds not trained on).", "", "![learning curve](learning-curve.png)", ""]
     for label, run in runs.items():
-        config = json.loads((run / "config.json").read_text())
-        team = f"{config['n_pursuers']} pursuers"
-        if config.get("teams"):
-            sizes = ", ".join(str(n) for n in config["teams"])
-            team = f"teams of {sizes} pursuers (checkpoints evaluated with {config['n_pursuers']})"
-        start = f", from `{config['init']}`" if config.get("init") else ""
-        start += ", acting through the safety shield" if config.get("shield") else ""
-        arena = f"arena {config['arena']}"
-        if config.get("train_arenas"):
-            arena = f"arenas {', '.join(config['train_arenas'])} (checkpoints evaluated in {config['arena']})"
-        lines += [f"### {label}: `{run}`", "", f"recipe `{config['recipe']['name']}`, seed {config['seed']}, "
-                  f"{arena}, {team}, {config['action_space']} actions{start}", "",
+        config = configs[label]
+        team = f"{config.n_pursuers} pursuers"
+        if config.teams:
+            sizes = ", ".join(str(n) for n in config.teams)
+            team = f"teams of {sizes} pursuers (checkpoints evaluated with {config.n_pursuers})"
+        start = f", from `{config.init}`" if config.init else ""
+        start += ", acting through the safety shield" if config.shield else ""
+        arena = f"arena {config.arena}"
+        if config.train_arenas:
+            arena = f"arenas {', '.join(config.train_arenas)} (checkpoints evaluated in {config.arena})"
+        lines += [f"### {label}: `{run}`", "", f"recipe `{config.recipe.name}`, seed {config.seed}, "
+                  f"{arena}, {team}, {config.action_space} actions{start}", "",
                   "| episode | success | collision | time-out | wall time (s) |", "|---|---|---|---|---|"]
         for r in checkpoint_evals(run):
             e = r["eval"]

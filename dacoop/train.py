@@ -303,11 +303,13 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
     init = load_policy(config.init, expect=config.action_space) if config.init and not resuming else None
     changes: dict = {}
     if resume:
-        saved = TrainConfig.from_dict(json.loads((run / "config.json").read_text()))
+        saved = load_config(run)
         changes = _extension(run, saved, config)
         if changes or saved.out != config.out:
             (run / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
     else:
+        if run.exists() and not run.is_dir():
+            raise ValueError(f"{run}: exists and is not a folder; give --out a folder to create")
         if (run / "config.json").exists():
             raise ValueError(f"{run} already holds a run; use --resume {run} or another --out")
         (run / "checkpoints").mkdir(parents=True, exist_ok=True)
@@ -449,6 +451,17 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
     bar.close()
     metrics.close()
     return run
+
+
+def load_config(run: str | Path) -> TrainConfig:
+    """The configuration saved in a run folder."""
+    path = Path(run) / "config.json"
+    if not path.is_file():
+        raise ValueError(f"{run}: not a run folder (it has no config.json)")
+    try:
+        return TrainConfig.from_dict(json.loads(path.read_text()))
+    except (ValueError, TypeError, KeyError) as e:  # broken JSON, missing or unknown fields
+        raise ValueError(f"{path}: not a run configuration ({type(e).__name__}: {e})") from None
 
 
 def _check_overrides(recipe: Recipe) -> None:

@@ -15,7 +15,7 @@ LAYERS = {
     "dacoop.forces": 2, "dacoop.evader": 2, "dacoop.physics": 2, "dacoop.observation": 2, "dacoop.rewards": 2,
     "dacoop.shield": 2, "dacoop.endgame": 2,
     "dacoop.env": 3,
-    "dacoop.controllers": 4, "dacoop.evaluate": 4, "dacoop.pettingzoo_env": 4,
+    "dacoop.arguments": 4, "dacoop.controllers": 4, "dacoop.evaluate": 4, "dacoop.pettingzoo_env": 4,
     "dacoop.replay": 4, "dacoop.policy": 4, "dacoop.learner": 4,
     "dacoop.train": 5, "dacoop.report": 5, "dacoop.viewer": 5, "dacoop.robots": 5,
     "dacoop.cli": 6,

@@ -287,6 +287,12 @@ def test_not_a_checkpoint_is_refused(tmp_path):
     junk.write_bytes(b"not a torch file")
     with pytest.raises(CheckpointMismatch, match="junk.pt: not a readable checkpoint"):
         load_policy(junk)
+    text = tmp_path / "notes.txt"  # torch.load fails on text with an IndexError, on a folder with an OSError
+    text.write_text("root:x:0:0:root:/root:/bin/bash\n")
+    with pytest.raises(CheckpointMismatch, match="notes.txt: not a readable checkpoint"):
+        load_policy(text)
+    with pytest.raises(CheckpointMismatch, match="not a readable checkpoint .IsADirectoryError"):
+        load_policy(tmp_path)
     other = tmp_path / "other.pt"
     torch.save({"state_dict": {}}, other)
     with pytest.raises(CheckpointMismatch, match="not a dacoop checkpoint"):

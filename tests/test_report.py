@@ -2,8 +2,11 @@
 
 import json
 
-from dacoop.cli import build_parser
+import pytest
+
+from dacoop.cli import build_parser, main
 from dacoop.evaluate import EpisodeResult, EvalResult
+from dacoop.train import TrainConfig
 
 
 def _evaluation(path, controller, arena, n, outcomes):
@@ -16,8 +19,7 @@ def test_report_writes_tables_and_figures_from_real_files(tmp_path):
     run, evals, out = tmp_path / "run", tmp_path / "eval", tmp_path / "docs"
     run.mkdir()
     evals.mkdir()
-    (run / "config.json").write_text(json.dumps({"recipe": {"name": "fast"}, "seed": 0, "arena": "training",
-                                                  "n_pursuers": 3, "action_space": "heading"}))
+    (run / "config.json").write_text(json.dumps(TrainConfig(out=str(run), action_space="heading").to_dict()))
     lines = [{"episode": 1, "outcome": "success", "steps": 300},
              {"checkpoint": "ep000500.pt", "episode": 500, "wall_s": 100.0,
               "eval": {"success": 0.25, "collision": 0.5, "timeout": 0.25}}]
@@ -71,6 +73,17 @@ def test_report_writes_tables_and_figures_from_real_files(tmp_path):
     text = (out / "results.md").read_text()
     assert "| D3QN + shield + endgame | not run | 93 % | 100.0 % (51.0-100.0) | 40 % |" in text
     assert "3 pursuers, heading actions, acting through the safety shield" in text
+
+
+def test_report_refuses_a_folder_that_is_not_a_run_before_writing(tmp_path, capsys):
+    out = tmp_path / "docs"
+    assert main(["report", "--run", f"DACOOP={tmp_path}", "--out", str(out)]) == 1
+    assert f"{tmp_path}: not a run folder (it has no config.json)" in capsys.readouterr().err
+    assert not out.exists()
+    with pytest.raises(SystemExit) as exit:
+        main(["report", "--run", str(tmp_path)])
+    assert exit.value.code == 2
+    assert f"argument --run: need LABEL=RUN_FOLDER, got '{tmp_path}'" in capsys.readouterr().err
 
 
 def test_arena_map_draws_the_points_over_the_arena(tmp_path):

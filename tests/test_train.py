@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from dacoop.arena import ArenaError
-from dacoop.train import RECIPES, NStep, RunningStd, TrainConfig, train
+from dacoop.train import RECIPES, NStep, RunningStd, TrainConfig, load_config, train
 
 TINY = dataclasses.replace(RECIPES["fast"], episodes=8, n_envs=2, replay_capacity=20_000, learning_starts=300,
                            updates_per_step=0.5, epsilon_decay_episodes=8)
@@ -77,6 +77,22 @@ def test_no_threads_is_refused_before_anything_is_written(tmp_path):
     with pytest.raises(ValueError, match="threads must be at least 1, got 0"):
         train(_config(tmp_path / "run"), progress=False, compile=False, threads=0)
     assert not (tmp_path / "run").exists()
+
+
+def test_a_folder_that_is_not_a_run_is_refused_with_its_reason(tmp_path):
+    with pytest.raises(ValueError, match="not a run folder .it has no config.json."):
+        load_config(tmp_path)
+    (tmp_path / "config.json").write_text('{"seed": 0,')
+    with pytest.raises(ValueError, match="config.json: not a run configuration .JSONDecodeError"):
+        load_config(tmp_path)
+    (tmp_path / "config.json").write_text('{"seed": 0}')
+    with pytest.raises(ValueError, match="config.json: not a run configuration .KeyError: 'recipe'"):
+        load_config(tmp_path)
+    file = tmp_path / "notes.txt"
+    file.write_text("not a folder")
+    with pytest.raises(ValueError, match="notes.txt: exists and is not a folder"):
+        train(_config(file), progress=False, compile=False)
+    assert file.read_text() == "not a folder"
 
 
 def test_resume_refuses_a_different_configuration(tmp_path):

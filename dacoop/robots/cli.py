@@ -20,6 +20,7 @@ import sys
 import tempfile
 from pathlib import Path
 
+from dacoop import arguments
 from dacoop.controllers import add_controller_arguments, spec_from_args
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
@@ -29,9 +30,9 @@ A3_M = (0.297, 0.420)
 def _address(text: str) -> tuple[str, int]:
     host, _, port = text.rpartition(":")
     try:
-        return host or "127.0.0.1", int(port)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"need [HOST:]PORT, got {text!r}") from None
+        return host or "127.0.0.1", arguments.port(port)
+    except argparse.ArgumentTypeError as error:
+        raise argparse.ArgumentTypeError(f"need [HOST:]PORT, got {text!r}: the port {error}") from None
 
 
 def add_robots_parser(subparsers) -> argparse.ArgumentParser:
@@ -42,8 +43,8 @@ def add_robots_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--simulate", action="store_true",
                    help="fake robots on pseudo-terminals and synthetic cameras instead of hardware")
     add_controller_arguments(p, None, "default: the shipped DACOOP policy, APF where none ships")
-    p.add_argument("--seed", type=int, default=0, help="seeds the evader's zigzag and simulated starts")
-    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
+    p.add_argument("--seed", type=arguments.seed, default=0, help="seeds the evader's zigzag and simulated starts")
+    p.add_argument("--duration", type=arguments.positive, default=None, metavar="S", help="stop after S seconds")
     p.add_argument("--view", type=_address, default=None, metavar="[HOST:]PORT", help="serve the live viewer")
     p.add_argument("--json", help="also write the results to this JSON file")
     p.add_argument("--fault", action="append", default=[], metavar="KIND[:START[:DURATION[:TARGET]]]",
@@ -58,9 +59,9 @@ def add_tags_parser(subparsers) -> argparse.ArgumentParser:
                                           "convention expects; the arrow on each points to its printed top.")
     p.add_argument("ids", nargs="*", type=int, help="tag ids (default with --lab: every tag of the lab)")
     p.add_argument("--lab", help="take the tags and their sizes from this lab file")
-    p.add_argument("--size-mm", type=float, help="side of the black square in mm (required without --lab)")
+    p.add_argument("--size-mm", type=arguments.positive, help="side of the black square in mm (required without --lab)")
     p.add_argument("--out", required=True, help="output .pdf or .png")
-    p.add_argument("--dpi", type=int, default=300)
+    p.add_argument("--dpi", type=arguments.count, default=300)
     p.set_defaults(run=run_tags)
     return p
 
@@ -72,9 +73,9 @@ def add_calibrate_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("images", nargs="+", help="image files or directories of images")
     p.add_argument("--lab", required=True, help="lab file to update")
     p.add_argument("--camera", help="camera name (default: the lab's only camera)")
-    p.add_argument("--squares", type=int, nargs=2, default=(9, 6), metavar=("X", "Y"), help="board squares")
-    p.add_argument("--square-mm", type=float, default=40.0)
-    p.add_argument("--marker-mm", type=float, default=30.0)
+    p.add_argument("--squares", type=arguments.integer_at_least(2), nargs=2, default=(9, 6), metavar=("X", "Y"), help="board squares")
+    p.add_argument("--square-mm", type=arguments.positive, default=40.0)
+    p.add_argument("--marker-mm", type=arguments.positive, default=30.0)
     p.add_argument("--dictionary", default="DICT_5X5_100", help="ArUco dictionary of the board")
     p.add_argument("--dry-run", action="store_true", help="print the result, leave the file as it is")
     p.set_defaults(run=run_calibrate)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import time
 
+from dacoop import arguments
 from dacoop.controllers import add_controller_arguments, controller_spec
 from dacoop.viewer.settings import CONTROLLERS, D3QN_POLICY, SPEEDS, ViewerConfig
 
@@ -18,7 +19,7 @@ from dacoop.viewer.settings import CONTROLLERS, D3QN_POLICY, SPEEDS, ViewerConfi
 def _address_arguments(parser: argparse.ArgumentParser, port: int) -> None:
     parser.add_argument("--host", default="127.0.0.1",
                         help="address to serve on (default 127.0.0.1: this machine only; 0.0.0.0: every interface)")
-    parser.add_argument("--port", type=int, default=port,
+    parser.add_argument("--port", type=arguments.port, default=port,
                         help=f"port (default {port}; a busy one moves to the next free one)")
 
 
@@ -41,9 +42,9 @@ def add_view_parser(subparsers) -> argparse.ArgumentParser:
     view.add_argument("--pursuers", type=int, default=None, help="number of pursuers (default: the arena's)")
     add_controller_arguments(view, None, "default: policy if its checkpoint loads, else apf")
     view.add_argument("--d3qn-policy", default=D3QN_POLICY, help="D3QN baseline checkpoint")
-    view.add_argument("--seed", type=int, default=0, help="seed of the first episode; each next one adds 1")
+    view.add_argument("--seed", type=arguments.seed, default=0, help="seed of the first episode; each next one adds 1")
     view.add_argument("--speed", choices=tuple(SPEEDS), default="1x", help="simulated time per wall time")
-    view.add_argument("--record", metavar="DIR", default=None,
+    view.add_argument("--record", metavar="DIR", type=arguments.output_folder, default=None,
                       help="save every finished episode to DIR (a .npz for `dacoop replay` and an offline .html)")
     _address_arguments(view, 8080)
     view.set_defaults(run=run_view)
@@ -104,7 +105,7 @@ def add_view_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--view", action="store_true",
                         help="show the episodes live in a browser (frames are skipped, never waited for)")
     parser.add_argument("--view-host", default="127.0.0.1", help="address of the --view server")
-    parser.add_argument("--view-port", type=int, default=8080, help="port of the --view server")
+    parser.add_argument("--view-port", type=arguments.port, default=8080, help="port of the --view server")
 
 
 def live_view_from_args(args: argparse.Namespace):

@@ -22,6 +22,7 @@ import contextlib
 import io
 import math
 import queue
+import socket
 import sys
 import threading
 import time
@@ -52,6 +53,7 @@ def quiet_stdout():
 
 def make_server(host: str = "127.0.0.1", port: int = 8080, title: str = "dacoop") -> viser.ViserServer:
     """A viser server; a busy port moves to the next free one (port 0: any), so read get_port()."""
+    check_address(host, port)
     with quiet_stdout():
         server = viser.ViserServer(host=host, port=port, label=title, verbose=False)
     server.gui.configure_theme(show_share_button=False, control_width="medium")
@@ -61,6 +63,23 @@ def make_server(host: str = "127.0.0.1", port: int = 8080, title: str = "dacoop"
     server.scene.configure_default_lights(enabled=False, cast_shadow=False)
     server.scene.add_light_ambient("/light", intensity=math.pi)
     return server
+
+
+def check_address(host: str, port: int) -> None:
+    """Raise ValueError unless a server can listen on host, at some port from `port` on.
+
+    viser binds on its own thread and, where it cannot (an address of no interface here, a
+    name that does not resolve, a port past 65535), its caller waits forever with nothing
+    said; so the address is tried here first.
+    """
+    if not (isinstance(port, int) and 0 <= port <= 65535):
+        raise ValueError(f"port must be an integer from 0 to 65535, got {port!r}")
+    try:
+        family, kind, proto, _, address = socket.getaddrinfo(host, 0, type=socket.SOCK_STREAM)[0]
+        with socket.socket(family, kind, proto) as probe:
+            probe.bind(address)
+    except OSError as error:
+        raise ValueError(f"cannot serve on host {host!r}: {error.strerror or error}") from None
 
 
 def stop_server(server: viser.ViserServer) -> None:

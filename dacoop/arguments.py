@@ -1,0 +1,71 @@
+"""Types for command-line options that argparse alone would take as any number.
+
+Each one turns the option's text into a value or raises ArgumentTypeError with the reason,
+which argparse prints after the option's name ("argument --port: must be 0 to 65535, got
+70000") before exiting with status 2: a bad value stops the command before it starts work,
+opens a port or moves a robot.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+from collections.abc import Callable
+
+
+def integer_at_least(minimum: int) -> Callable[[str], int]:
+    """An integer option that must be at least `minimum`."""
+
+    def parse(text: str) -> int:
+        value = _number(text, int, "an integer")
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be at least {minimum}, got {value}")
+        return value
+
+    return parse
+
+
+seed = integer_at_least(0)
+"""A random seed: numpy's generators take non-negative integers only."""
+
+count = integer_at_least(1)
+"""How many of something: episodes, workers, pursuers."""
+
+
+def non_negative(text: str) -> float:
+    """A finite float >= 0 (a gain, a length in metres)."""
+    value = _number(text, float, "a number")
+    if not (math.isfinite(value) and value >= 0.0):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return value
+
+
+def positive(text: str) -> float:
+    """A finite float > 0 (a duration in seconds, a size in millimetres)."""
+    value = _number(text, float, "a number")
+    if not (math.isfinite(value) and value > 0.0):
+        raise argparse.ArgumentTypeError(f"must be a finite number above 0, got {text}")
+    return value
+
+
+def port(text: str) -> int:
+    """A TCP port to serve on (0: any free one)."""
+    value = _number(text, int, "an integer")
+    if not 0 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"must be 0 to 65535, got {value}")
+    return value
+
+
+def output_folder(text: str) -> str:
+    """A folder to write files into: one that exists, or a path where one can be made."""
+    if os.path.exists(text) and not os.path.isdir(text):
+        raise argparse.ArgumentTypeError(f"{text} exists and is not a folder")
+    return text
+
+
+def _number(text: str, kind: type, what: str):
+    try:
+        return kind(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}") from None

@@ -1,0 +1,57 @@
+"""The command line refuses a bad value before it starts work, naming the option and the reason."""
+
+import subprocess
+import sys
+
+import pytest
+
+from dacoop.cli import main
+from dacoop.viewer.live import check_address
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["eval", "--episodes", "0"], "argument --episodes: must be at least 1, got 0"),
+    (["eval", "--workers", "two"], "argument --workers: must be an integer, got 'two'"),
+    (["eval", "--seed", "-1"], "argument --seed: must be at least 0, got -1"),
+    (["train", "--seed", "-3", "--out", "run"], "argument --seed: must be at least 0, got -3"),
+    (["eval", "--controller", "apf", "--eta", "nan"], "argument --eta: must be a finite number >= 0, got nan"),
+    (["eval", "--controller", "apf", "--lambda", "-0.5"], "argument --lambda: must be a finite number >= 0, got -0.5"),
+    (["view", "--port", "70000"], "argument --port: must be 0 to 65535, got 70000"),
+    (["eval", "--view", "--view-port", "-1"], "argument --view-port: must be 0 to 65535, got -1"),
+    (["robots", "--simulate", "--view", "localhost:x"],
+     "argument --view: need [HOST:]PORT, got 'localhost:x': the port must be an integer, got 'x'"),
+    (["robots", "--simulate", "--duration", "-1"], "argument --duration: must be a finite number above 0, got -1"),
+    (["tags", "1", "--size-mm", "0", "--out", "tags.png"], "argument --size-mm: must be a finite number above 0, got 0"),
+    (["calibrate", "board.png", "--lab", "lab.json", "--squares", "9", "1"], "argument --squares: must be at least 2, got 1"),
+])
+def test_a_bad_value_stops_the_command_with_the_option_named(argv, message, capsys):
+    with pytest.raises(SystemExit) as exit:
+        main(argv)
+    assert exit.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_recording_into_a_file_is_refused(tmp_path, capsys):
+    file = tmp_path / "notes.txt"
+    file.write_text("keep me")
+    with pytest.raises(SystemExit):
+        main(["view", "--record", str(file)])
+    assert f"argument --record: {file} exists and is not a folder" in capsys.readouterr().err
+    assert file.read_text() == "keep me"
+
+
+def test_an_address_nothing_can_listen_on_is_refused():
+    # 192.0.2.1 is reserved for documentation (RFC 5737): no interface of a test machine has it.
+    with pytest.raises(ValueError, match="cannot serve on host '192.0.2.1': Cannot assign requested address"):
+        check_address("192.0.2.1", 8080)
+    with pytest.raises(ValueError, match="port must be an integer from 0 to 65535, got 70000"):
+        check_address("127.0.0.1", 70000)
+    check_address("127.0.0.1", 0)
+
+
+def test_the_viewer_exits_on_an_address_it_cannot_serve_on_instead_of_waiting():
+    # viser binds on a thread of its own and, where it cannot, left `dacoop view` waiting forever.
+    done = subprocess.run([sys.executable, "-m", "dacoop.cli", "view", "--host", "192.0.2.1", "--controller", "apf"],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 1
+    assert "dacoop view: error: cannot serve on host '192.0.2.1'" in done.stderr
