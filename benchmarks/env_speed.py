@@ -12,6 +12,7 @@ import time
 import numpy as np
 
 from dacoop import PursuitEnv
+from dacoop.arena import load_arena
 from dacoop.evader import evader_step
 from dacoop.forces import decide
 from dacoop.params import N_ACTIONS, action_parameters
@@ -72,6 +73,8 @@ def main() -> None:
     }
     for name, fn in parts.items():
         print(f"  {name:<36} {per_call_us(fn, 5000):7.1f} us")
+    # Every environment loads its arena once; the reachability check is most of that.
+    print(f"arena_load_ms {per_call_us(lambda: load_arena(args.arena), 50) / 1e3:.2f}  (read, parse and check it)")
 
 
 if __name__ == "__main__":

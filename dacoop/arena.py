@@ -271,7 +271,8 @@ def _label(i: int, ob: Box | Polygon | Circle) -> str:
 
 
 def _geometry_problems(arena: Arena) -> list[tuple[str, str]]:
-    """Cross-field checks: obstacles inside the walls, spawn regions clear, the row fits."""
+    """Cross-field checks: obstacles inside the walls, spawn regions clear, the row fits, and
+    then the evader's region within the pursuers' reach."""
     width, height = arena.size_m
     r = ROBOT_RADIUS_M
     problems = []
@@ -300,7 +301,83 @@ def _geometry_problems(arena: Arena) -> list[tuple[str, str]]:
         problems.append(("spawn.pursuers.x_m", f"too narrow for a row of {arena.default_pursuers} pursuers "
                          f"(default_pursuers) at {p.row_spacing_m:g} m spacing: {p.x_m[1] - p.x_m[0]:g} m wide, "
                          f"fits up to {arena.max_pursuers()}"))
+    if not problems and not _reachable(arena, arena.spawn.pursuers, arena.spawn.evader):
+        problems.append(("spawn.evader", f"out of the pursuers' reach: no way from their spawn row to this region "
+                         f"is wide enough for a robot ({2 * r:g} m across)"))
     return problems
+
+
+REACH_CELL_M = 0.02
+"""Grid of the reachability check. A cell is open where its centre is within the robot radius
+less one cell of no wall or obstacle, so the check only refuses what is certainly closed: a gap
+narrower than about 0.16 m (a robot is 0.2 m across) or none at all."""
+REACH_MAX_CELLS = 1_000_000
+"""Above this (arenas larger than 20 x 50 m) the cells grow, and the check with them refuses less."""
+
+
+def _reachable(arena: Arena, start: PursuerSpawn, goal: EvaderSpawn) -> bool:
+    """Whether a robot's centre can move through open cells from the start region to the goal."""
+    width, height = arena.size_m
+    cell_m = max(REACH_CELL_M, math.sqrt(width * height / REACH_MAX_CELLS))
+    xs = (np.arange(math.ceil(width / cell_m)) + 0.5) * cell_m
+    ys = (np.arange(math.ceil(height / cell_m)) + 0.5) * cell_m
+    clear_m = ROBOT_RADIUS_M - cell_m
+    open_ = np.outer((xs >= clear_m) & (xs <= width - clear_m), (ys >= clear_m) & (ys <= height - clear_m))
+    for ob in arena.obstacles:
+        # Only the cells near the obstacle can be closed by it.
+        x0, y0, x1, y1 = _bounds(ob)
+        i = slice(*np.searchsorted(xs, (x0 - clear_m, x1 + clear_m)))
+        j = slice(*np.searchsorted(ys, (y0 - clear_m, y1 + clear_m)))
+        x, y = np.meshgrid(xs[i], ys[j], indexing="ij")
+        open_[i, j] &= _surface_distance(ob, x, y) >= clear_m
+
+    def cells(region: PursuerSpawn | EvaderSpawn) -> np.ndarray:
+        # Within half a cell of the region: every region has some, and they are open, for the
+        # region keeps the full radius clear.
+        (x0, x1), (y0, y1) = region.x_m, region.y_m
+        half = cell_m / 2
+        return open_ & np.outer((xs >= x0 - half) & (xs <= x1 + half), (ys >= y0 - half) & (ys <= y1 + half))
+
+    reach, goal_cells = cells(start), cells(goal)
+    if not (reach.any() and goal_cells.any()):
+        return True  # (float rounding at a grid edge) nothing certain to refuse
+    # Each pass opens every run of open cells that a reached cell lies on, along x, then along
+    # y: as many passes as the way has turns, not as many as it has cells.
+    runs = [_runs(open_, axis) for axis in (0, 1)]
+    while not (reach & goal_cells).any():
+        grown = reach
+        for ids in runs:
+            hit = np.zeros(ids.max() + 1, dtype=bool)
+            hit[ids[grown]] = True
+            grown = hit[ids] & open_
+        if np.array_equal(grown, reach):
+            return False
+        reach = grown
+    return True
+
+
+def _runs(open_: np.ndarray, axis: int) -> np.ndarray:
+    """Cell ids, equal for the cells of one run of open cells along axis, and distinct otherwise."""
+    breaks = ~open_
+    breaks[(slice(None), 0) if axis == 1 else (0, slice(None))] = True  # no run goes past the grid's edge
+    order = "C" if axis == 1 else "F"
+    return np.cumsum(breaks.ravel(order=order)).reshape(open_.shape, order=order)
+
+
+def _surface_distance(ob: Box | Polygon | Circle, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Distance from each point (x, y) to the obstacle; 0 inside it."""
+    if isinstance(ob, Circle):
+        (cx, cy), r = ob.center_m, ob.radius_m
+        return np.maximum(np.hypot(x - cx, y - cy) - r, 0.0)
+    vertices = ob.polygon_vertices()
+    inside = np.ones(x.shape, dtype=bool)
+    distance = np.full(x.shape, np.inf)
+    for (ax, ay), (bx, by) in zip(vertices, vertices[1:] + vertices[:1]):
+        ex, ey, px, py = bx - ax, by - ay, x - ax, y - ay
+        inside &= ex * py - ey * px >= 0.0  # left of every edge of a counter-clockwise outline
+        t = np.clip((px * ex + py * ey) / (ex * ex + ey * ey), 0.0, 1.0)
+        distance = np.minimum(distance, np.hypot(px - t * ex, py - t * ey))
+    return np.where(inside, 0.0, distance)
 
 
 # --- loading -----------------------------------------------------------------------------------

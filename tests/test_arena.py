@@ -290,6 +290,49 @@ def test_touching_is_allowed():
     assert load_arena("validation").obstacles[0].x_m[0] == 0.0
 
 
+# --- the evader must be within the pursuers' reach -----------------------------------------------
+
+UNREACHABLE = "spawn.evader: out of the pursuers' reach: no way from their spawn row to this region"
+
+
+def _wall_across(y_m: float, gap_m: float = 0.0) -> dict:
+    """A 0.1 m thick wall across arena (a) at height y_m, leaving gap_m open at the right wall."""
+    return {"type": "box", "x_m": [0.0, 3.6 - gap_m], "y_m": [y_m, y_m + 0.1]}
+
+
+@pytest.mark.parametrize("obstacle, ok", [
+    (_wall_across(1.8), False),  # closes the arena from wall to wall, clear of o1-o5
+    (_wall_across(1.8, gap_m=0.3), True),  # a robot (0.2 m) passes
+    (_wall_across(1.8, gap_m=0.1), False),
+    # The evader's region (x 0.2-3.4, y 4.2-4.8) walled off under it: a band from the left wall
+    # rising to the right wall, between o4/o5 (top 4.0) and the region's lowest centres (4.2 - 0.1).
+    ({"type": "polygon", "vertices_m": [[0.0, 4.02], [3.6, 4.02], [3.6, 4.08], [0.0, 4.06]]}, False),
+    ({"type": "polygon", "vertices_m": [[0.0, 4.02], [3.3, 4.02], [3.3, 4.08], [0.0, 4.06]]}, True),
+    ({"type": "circle", "center_m": [1.8, 1.8], "radius_m": 0.5}, True),
+])
+def test_an_evader_the_pursuers_cannot_reach_is_refused(obstacle, ok):
+    text = _with_obstacle(obstacle)
+    if ok:
+        parse_arena(text)
+    else:
+        with pytest.raises(ArenaError, match=re.escape(UNREACHABLE)):
+            parse_arena(text)
+
+
+def test_a_row_of_circles_closes_the_way_where_its_gaps_are_too_narrow():
+    # Circles of radius 0.2 m across arena (a) (its boxes removed), from the left wall to the
+    # right one (centres 0.2 and 3.4 m): 0.5 m apart they leave 0.1 m gaps, too narrow for a
+    # robot 0.2 m across; 0.8 m apart, 0.4 m gaps.
+    def row(step_m):
+        xs = [*np.arange(0.2, 3.4, step_m), 3.4]
+        return {"obstacles": [{"type": "circle", "center_m": [float(x), 3.85], "radius_m": 0.2} for x in xs]}
+
+    base = _training_with(_set([], "obstacles"))
+    with pytest.raises(ArenaError, match=re.escape(UNREACHABLE)):
+        parse_arena(json.dumps(base | row(0.5)))
+    assert len(parse_arena(json.dumps(base | row(0.8))).obstacles) == 5
+
+
 # --- any input gives an Arena or an ArenaError --------------------------------------------------
 
 KEYS = ["name", "description", "size_m", "obstacles", "spawn", "default_pursuers", "type", "box", "polygon",
