@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from dacoop.arguments import count, seed
+from dacoop.arguments import count, output_file, seed
 
 # (eta, lambda) when not given: the APF example, and for the modified APF the best
 # initial pair of the 24 (scripts/sweep_apf.py, 60 episodes a pair, seed 100: 16.7 %).
@@ -112,7 +112,7 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--episodes", type=count, default=1000)
     ev.add_argument("--seed", type=seed, default=0)
     ev.add_argument("--workers", type=count, default=1, help="worker processes")
-    ev.add_argument("--json", help="also write the numbers to this JSON file")
+    ev.add_argument("--json", type=output_file, help="also write the numbers to this JSON file")
     ev.add_argument("--quiet", action="store_true", help="no progress bar")
     add_view_arguments(ev)
     ev.set_defaults(run=_eval)
@@ -157,7 +157,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     av = sub.add_parser("average", help="average the weights of checkpoints (late ones of one run) into one")
     av.add_argument("checkpoints", nargs="+", help="checkpoint files of one action space")
-    av.add_argument("--out", required=True, help="the averaged checkpoint to write")
+    av.add_argument("--out", type=output_file, required=True, help="the averaged checkpoint to write")
     av.set_defaults(run=_average)
 
     add_report_parser(sub)

@@ -40,6 +40,27 @@ def test_recording_into_a_file_is_refused(tmp_path, capsys):
     assert file.read_text() == "keep me"
 
 
+def test_an_output_that_cannot_be_written_is_refused_before_the_work(tmp_path, capsys):
+    file = tmp_path / "notes.txt"
+    file.write_text("keep me")
+    for argv, option in ((["eval", "--json", f"{file}/eval.json"], "--json"),
+                         (["average", "default", "--out", f"{file}/sub/mean.pt"], "--out"),
+                         (["robots", "--simulate", "--json", str(tmp_path)], "--json")):
+        with pytest.raises(SystemExit) as exit:
+            main(argv)
+        assert exit.value.code == 2
+        err = capsys.readouterr().err
+        assert f"argument {option}: " in err
+        assert f"{file} is a file, not a folder" in err or f"{tmp_path} is a folder, not a file" in err
+    assert file.read_text() == "keep me"
+
+
+def test_outputs_go_into_folders_made_for_them(tmp_path):
+    out = tmp_path / "new" / "folder" / "tags.png"
+    assert main(["tags", "3", "--size-mm", "40", "--out", str(out)]) == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
 def test_an_address_nothing_can_listen_on_is_refused():
     # 192.0.2.1 is reserved for documentation (RFC 5737): no interface of a test machine has it.
     with pytest.raises(ValueError, match="cannot serve on host '192.0.2.1': Cannot assign requested address"):

@@ -46,7 +46,7 @@ def add_robots_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--seed", type=arguments.seed, default=0, help="seeds the evader's zigzag and simulated starts")
     p.add_argument("--duration", type=arguments.positive, default=None, metavar="S", help="stop after S seconds")
     p.add_argument("--view", type=_address, default=None, metavar="[HOST:]PORT", help="serve the live viewer")
-    p.add_argument("--json", help="also write the results to this JSON file")
+    p.add_argument("--json", type=arguments.output_file, help="also write the results to this JSON file")
     p.add_argument("--fault", action="append", default=[], metavar="KIND[:START[:DURATION[:TARGET]]]",
                    help="with --simulate: inject noise, drop-port, camera-stop or lost-tag (repeatable)")
     p.set_defaults(run=run_robots)
@@ -60,7 +60,7 @@ def add_tags_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("ids", nargs="*", type=int, help="tag ids (default with --lab: every tag of the lab)")
     p.add_argument("--lab", help="take the tags and their sizes from this lab file")
     p.add_argument("--size-mm", type=arguments.positive, help="side of the black square in mm (required without --lab)")
-    p.add_argument("--out", required=True, help="output .pdf or .png")
+    p.add_argument("--out", type=arguments.output_file, required=True, help="output .pdf or .png")
     p.add_argument("--dpi", type=arguments.count, default=300)
     p.set_defaults(run=run_tags)
     return p
@@ -193,6 +193,7 @@ def run_tags(args) -> int:
     if not by_size:
         raise ValueError("no tags to print")
     out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
     for size_m, ids in sorted(by_size.items()):
         path = out if len(by_size) == 1 else out.with_name(f"{out.stem}-{size_m * 1000:g}mm{out.suffix}")
         try:

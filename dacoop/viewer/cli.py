@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from pathlib import Path
 
 from dacoop import arguments
 from dacoop.controllers import add_controller_arguments, controller_spec
@@ -76,7 +77,7 @@ def add_replay_parser(subparsers) -> argparse.ArgumentParser:
         "replay", help="play a recorded episode in the browser, or write it as an offline HTML page",
         description="Serve a recorded episode (a .npz written by `dacoop view --record` or its Save button).")
     replay.add_argument("file", help="recording (.npz)")
-    replay.add_argument("--html", metavar="OUT", default=None, help="write a standalone HTML page to OUT and exit")
+    replay.add_argument("--html", metavar="OUT", type=arguments.output_file, default=None, help="write a standalone HTML page to OUT and exit")
     _address_arguments(replay, 8080)
     replay.set_defaults(run=run_replay)
     return replay
@@ -88,8 +89,8 @@ def run_replay(args: argparse.Namespace) -> int:
 
     recording = load_recording(args.file)
     if args.html:
-        with open(args.html, "w", encoding="utf-8") as f:
-            f.write(recording_html(recording))
+        Path(args.html).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.html).write_text(recording_html(recording), encoding="utf-8")
         print(f"wrote {args.html}")
         return 0
     playback = Playback(recording, args.host, args.port).start()
