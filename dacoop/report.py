@@ -82,6 +82,39 @@ def learning_curve(runs: dict[str, Path], apf_success: float | None, out: Path) 
     plt.close(fig)
 
 
+def rolling_success(successes: list[bool], window: int) -> np.ndarray:
+    """Share of successes among each episode and the window - 1 before it (fewer at the start)."""
+    wins = np.cumsum(successes, dtype=float)
+    before = np.concatenate([np.zeros(window), wins])[: len(wins)]
+    return (wins - before) / np.minimum(np.arange(1, len(wins) + 1), window)
+
+
+def run_progress(run: Path, title: str, out: Path, window: int = 100) -> None:
+    """One run as it trains: the success of its last `window` training episodes, and each
+    checkpoint's greedy success, collisions and time-outs (from its metrics.jsonl)."""
+    entries = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    played = [e for e in entries if "outcome" in e]
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(9, 4))
+    if played:
+        recent = rolling_success([e["outcome"] == "success" for e in played], window)
+        ax.plot([e["episode"] for e in played], 100 * recent, color="tab:blue", alpha=0.4, linewidth=1,
+                label=f"training: success of the last {window} (exploring)")
+    rows = checkpoint_evals(run)
+    episodes = [r["episode"] for r in rows]
+    for outcome, style in (("success", "o-"), ("collision", "x--"), ("timeout", "s:")):
+        ax.plot(episodes, [100 * r["eval"][outcome] for r in rows], style, label=f"checkpoints: {outcome} (greedy)")
+    ax.set_xlabel("training episodes")
+    ax.set_ylabel("share of episodes (%)")
+    ax.set_ylim(0, 100)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+
+
 def bars(groups: list[str], series: dict[str, list[float | None]], title: str, out: Path) -> None:
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7, 4))

@@ -22,8 +22,8 @@ one per environment in the same way, with one replay, since the observations are
 A run folder holds ``config.json`` (everything needed to rerun it), ``metrics.jsonl`` (one
 line per episode, plus one per evaluation; the same as TensorBoard scalars in ``tensorboard/``
 when TensorBoard is installed), ``checkpoints/epNNNNNN.pt`` (policy files every
-``checkpoint_every`` episodes, each evaluated greedily as training goes), ``best.pt``, and
-``state/`` (what ``--resume`` needs). The resume state is written atomically every
+``checkpoint_every`` episodes, each evaluated greedily as training goes), ``best.pt``,
+``progress.png`` (redrawn at each checkpoint) and ``state/`` (what ``--resume`` needs). The resume state is written atomically every
 ``state_every`` episodes at a point where no episode is in flight (environments that
 finish wait for the others), so a resumed run continues exactly as the uninterrupted one
 would have: a kill loses the episodes since the last state save, never the run.
@@ -35,6 +35,7 @@ import dataclasses
 import json
 import math
 import time
+import warnings
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
@@ -507,6 +508,19 @@ def _checkpoint(run: Path, config: TrainConfig, policy: Policy, state: _State, m
     if success is not None and success > state.best_success:
         state.best_success = success
         save_checkpoint(run / "best.pt", policy.network, _metadata(config, state, success))
+    _plot_progress(run, config)
+
+
+def _plot_progress(run: Path, config: TrainConfig) -> None:
+    """RUN/progress.png, redrawn at each checkpoint; a figure that fails warns and training goes on."""
+    from dacoop.report import run_progress
+
+    title = (f"{run.name}: recipe {config.recipe.name}, seed {config.seed}, {config.action_space} actions, "
+             f"arena {config.arena}, {config.n_pursuers} pursuers")
+    try:
+        run_progress(run, title, run / "progress.png")
+    except Exception as error:  # a figure is worth less than the run
+        warnings.warn(f"{run / 'progress.png'}: not drawn ({type(error).__name__}: {error})", stacklevel=2)
 
 
 class _Metrics:

@@ -6,6 +6,7 @@ import pytest
 
 from dacoop.cli import build_parser, main
 from dacoop.evaluate import EpisodeResult, EvalResult
+from dacoop.report import rolling_success
 from dacoop.train import TrainConfig
 
 
@@ -73,6 +74,11 @@ def test_report_writes_tables_and_figures_from_real_files(tmp_path):
     text = (out / "results.md").read_text()
     assert "| D3QN + shield + endgame | not run | 93 % | 100.0 % (51.0-100.0) | 40 % |" in text
     assert "3 pursuers, heading actions, acting through the safety shield" in text
+
+
+def test_rolling_success_by_hand():
+    # Window 3 over S S F F S: 1/1, 2/2, 2/3, 1/3, 1/3.
+    assert rolling_success([True, True, False, False, True], 3) == pytest.approx([1, 1, 2 / 3, 1 / 3, 1 / 3])
 
 
 def test_report_refuses_a_folder_that_is_not_a_run_before_writing(tmp_path, capsys):

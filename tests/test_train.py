@@ -153,6 +153,8 @@ def test_a_resumed_run_may_train_longer_with_more_updates_but_change_nothing_els
     assert TrainConfig.from_dict(json.loads((tmp_path / "run" / "config.json").read_text())) == longer
     lines = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     assert {"changed": {"episodes": [2, 4], "updates_per_step": [0.5, 2.0]}, "episode": 2} in lines
+    # The checkpoint at episode 4 drew the run's progress figure.
+    assert (tmp_path / "run" / "progress.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with pytest.raises(ValueError, match="only episodes, updates_per_step of its recipe, not lr"):
         train(dataclasses.replace(longer, recipe=dataclasses.replace(longer.recipe, lr=1e-3)), resume=True,
               progress=False, compile=False)
