@@ -19,19 +19,22 @@ def _arena_check(args: argparse.Namespace) -> int:
 
 def _eval(args: argparse.Namespace) -> int:
     from dacoop.controllers import spec_from_args
-    from dacoop.evaluate import EnvSpec, evaluate
+    from dacoop.evaluate import EnvSpec, EvaluationInterrupted, evaluate
 
     controller = spec_from_args(args)
     env = EnvSpec(arena=args.arena, n_pursuers=args.pursuers, action_space=controller.action_space())
     from dacoop.viewer.cli import live_view_from_args
 
-    result = evaluate(env, controller, args.episodes, seed=args.seed, workers=args.workers, progress=not args.quiet,
-                      view=live_view_from_args(args))
+    try:
+        result = evaluate(env, controller, args.episodes, seed=args.seed, workers=args.workers,
+                          progress=not args.quiet, view=live_view_from_args(args))
+    except EvaluationInterrupted as stop:  # Ctrl-C: report the episodes played, marked as such
+        result = stop.result
     print(result.format())
     if args.json:
         result.write_json(args.json)
         print(f"wrote {args.json}")
-    return 0
+    return 130 if result.interrupted else 0  # 130: the shell's code for a command stopped by Ctrl-C
 
 
 def _train(args: argparse.Namespace) -> int:

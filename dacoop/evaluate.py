@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import multiprocessing
+import signal
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -69,6 +70,12 @@ class EvalResult:
     n_pursuers: int
     seed: int
     episodes: list[EpisodeResult] = field(default_factory=list)
+    requested: int | None = None
+    """Episodes asked for; more than were played when the evaluation was interrupted."""
+
+    @property
+    def interrupted(self) -> bool:
+        return self.requested is not None and len(self.episodes) < self.requested
 
     def count(self, outcome: str) -> int:
         return sum(e.outcome == outcome for e in self.episodes)
@@ -84,6 +91,8 @@ class EvalResult:
         n = len(self.episodes)
         out = {"controller": self.controller, "arena": self.arena, "n_pursuers": self.n_pursuers,
                "seed": self.seed, "episodes": n}
+        if self.interrupted:
+            out["interrupted"] = {"requested": self.requested}
         for outcome in OUTCOMES:
             k = self.count(outcome)
             lo, hi = wilson_interval(k, n)
@@ -95,7 +104,10 @@ class EvalResult:
 
     def format(self) -> str:
         s = self.summary()
-        lines = [f"{s['controller']} on {s['arena']}, {s['n_pursuers']} pursuers, {s['episodes']} episodes (seed {s['seed']})"]
+        played = f"{s['episodes']} episodes"
+        if self.interrupted:
+            played = f"the first {s['episodes']} of {self.requested} episodes (interrupted)"
+        lines = [f"{s['controller']} on {s['arena']}, {s['n_pursuers']} pursuers, {played} (seed {s['seed']})"]
         for outcome in OUTCOMES:
             o = s[outcome]
             lo, hi = o["ci95"]
@@ -121,6 +133,20 @@ def play_episode(env: PursuitEnv, controller, seed: int, view=None, caption: str
             return info["outcome"], info["step"]
 
 
+class EvaluationInterrupted(KeyboardInterrupt):
+    """Ctrl-C during `evaluate`; `result` holds the episodes played before it, the first ones
+    of the evaluation (episodes 0 to N - 1), so their rates are those of a shorter run."""
+
+    def __init__(self, result: EvalResult):
+        super().__init__(f"evaluation interrupted after {len(result.episodes)} of {result.requested} episodes")
+        self.result = result
+
+
+def _ignore_interrupts() -> None:
+    # Workers leave Ctrl-C to the parent, which stops them: one message, not one per worker.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def _run_chunk(args: tuple[EnvSpec, ControllerSpec, int, list[int]]) -> list[EpisodeResult]:
     env_spec, controller_spec, seed, episodes = args
     env, controller = env_spec.build(), controller_spec.build()
@@ -139,29 +165,37 @@ def evaluate(
     """Play `episodes` episodes, in chunks spread over `workers` processes, with a progress bar.
 
     view: a LiveView that shows the episodes as they are played (in this process, so one worker).
+    Ctrl-C raises EvaluationInterrupted with the episodes played so far.
     """
     env, controller = env_spec.build(), controller_spec.build()
-    result = EvalResult(controller.name, env.arena.name, env.n, seed)
-    if view is not None:
+    result = EvalResult(controller.name, env.arena.name, env.n, seed, requested=episodes)
+    try:
         with tqdm(total=episodes, disable=not progress, unit="episode", dynamic_ncols=True) as bar:
-            for k in range(episodes):
-                caption = f"evaluation: {controller.name}, episode {k + 1} of {episodes}"
-                outcome, steps = play_episode(env, controller, episode_seed(seed, k), view, caption)
-                _collect(result, [EpisodeResult(k, outcome, steps)], bar)
-        return result
+            _play(result, env, controller, env_spec, controller_spec, episodes, seed, workers, view, bar)
+    except KeyboardInterrupt:
+        raise EvaluationInterrupted(result) from None
+    return result
+
+
+def _play(result: EvalResult, env, controller, env_spec: EnvSpec, controller_spec: ControllerSpec, episodes: int,
+          seed: int, workers: int, view, bar: tqdm) -> None:
+    # Results are collected in episode order (imap keeps it), so what an interruption leaves
+    # is the evaluation's first episodes.
+    if view is not None:
+        for k in range(episodes):
+            caption = f"evaluation: {controller.name}, episode {k + 1} of {episodes}"
+            outcome, steps = play_episode(env, controller, episode_seed(seed, k), view, caption)
+            _collect(result, [EpisodeResult(k, outcome, steps)], bar)
+        return
     chunk = 10
     jobs = [(env_spec, controller_spec, seed, list(range(i, min(i + chunk, episodes)))) for i in range(0, episodes, chunk)]
-    with tqdm(total=episodes, disable=not progress, unit="episode", dynamic_ncols=True) as bar:
-        if workers > 1:
-            with multiprocessing.get_context("spawn").Pool(workers) as pool:
-                parts = pool.imap(_run_chunk, jobs)
-                for part in parts:
-                    _collect(result, part, bar)
-        else:
-            for job in jobs:
-                _collect(result, _run_chunk(job), bar)
-    result.episodes.sort(key=lambda e: e.episode)
-    return result
+    if workers > 1:
+        with multiprocessing.get_context("spawn").Pool(workers, initializer=_ignore_interrupts) as pool:
+            for part in pool.imap(_run_chunk, jobs):
+                _collect(result, part, bar)
+    else:
+        for job in jobs:
+            _collect(result, _run_chunk(job), bar)
 
 
 def _collect(result: EvalResult, part: list[EpisodeResult], bar: tqdm) -> None:

@@ -1,8 +1,12 @@
 """Evaluation statistics, controllers, and the eval command line."""
 
 import json
+import os
+import signal
 import subprocess
 import sys
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -72,3 +76,35 @@ def test_eval_command_names_a_bad_arena(tmp_path):
                            "--arena", str(bad), "--quiet"], capture_output=True, text=True)
     assert proc.returncode == 1
     assert "bad.json" in proc.stderr and "invalid JSON" in proc.stderr
+
+
+def test_ctrl_c_reports_the_episodes_played_and_stops_the_workers(tmp_path):
+    out = tmp_path / "eval.json"
+    # Its own process group, as a shell gives a command: Ctrl-C reaches the workers too.
+    proc = subprocess.Popen([sys.executable, "-m", "dacoop.cli", "eval", "--controller", "apf", "--episodes", "5000",
+                             "--workers", "2", "--quiet", "--json", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    time.sleep(12)
+    os.killpg(proc.pid, signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130, stderr
+    assert "Traceback" not in stderr
+    assert "of 5000 episodes (interrupted)" in stdout
+    data = json.loads(out.read_text())
+    assert data["interrupted"] == {"requested": 5000} and data["episodes"] < 5000
+    # What is kept is the evaluation's first episodes, as a shorter one would have played them.
+    assert [e["episode"] for e in data["per_episode"]] == list(range(data["episodes"]))
+    assert _running_in_group(proc.pid) == []  # no worker left
+
+
+def _running_in_group(pgid: int) -> list[int]:
+    """Pids of the live (not zombie) processes of a process group, from /proc."""
+    pids = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            state, _, group = stat.read_text().rpartition(")")[2].split()[:3]
+        except (OSError, ValueError):  # gone while we looked
+            continue
+        if int(group) == pgid and state != "Z":
+            pids.append(int(stat.parent.name))
+    return pids
