@@ -39,8 +39,9 @@ def _eval(args: argparse.Namespace) -> int:
 
 def _train(args: argparse.Namespace) -> int:
     import dataclasses
+    from pathlib import Path
 
-    from dacoop.train import RECIPES, TrainConfig, load_config, train
+    from dacoop.train import RECIPES, TrainConfig, load_config, saved_state, train
 
     overrides = (("episodes", args.episodes), ("updates_per_step", args.updates_per_step),
                  ("epsilon_start", args.epsilon_start), ("lr", args.lr), ("lr_end", args.lr_end))
@@ -60,8 +61,17 @@ def _train(args: argparse.Namespace) -> int:
     from dacoop.viewer.cli import live_view_from_args
 
     view = live_view_from_args(args)
-    run = train(config, resume=bool(args.resume), progress=not args.quiet, view=view, compile=not args.no_compile,
-                threads=args.threads)
+    try:
+        run = train(config, resume=bool(args.resume), progress=not args.quiet, view=view,
+                    compile=not args.no_compile, threads=args.threads)
+    except KeyboardInterrupt:  # Ctrl-C: what was saved stays, say how to go on from it
+        resume = f"`dacoop train --resume {config.out}`"
+        if (Path(config.out) / "state" / "loop.json").exists():
+            how = f"{resume} continues from its last saved state, at episode {saved_state(config.out)[0]['episodes']}"
+        else:
+            how = f"no state was saved yet (one is every {config.state_every} episodes): {resume} starts it again"
+        print(f"\ndacoop train: interrupted; {how}", file=sys.stderr)
+        return 130
     print(f"run finished: {run}")
     return 0
 

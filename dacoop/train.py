@@ -23,10 +23,12 @@ A run folder holds ``config.json`` (everything needed to rerun it), ``metrics.js
 line per episode, plus one per evaluation; the same as TensorBoard scalars in ``tensorboard/``
 when TensorBoard is installed), ``checkpoints/epNNNNNN.pt`` (policy files every
 ``checkpoint_every`` episodes, each evaluated greedily as training goes), ``best.pt``,
-``progress.png`` (redrawn at each checkpoint) and ``state/`` (what ``--resume`` needs). The resume state is written atomically every
-``state_every`` episodes at a point where no episode is in flight (environments that
-finish wait for the others), so a resumed run continues exactly as the uninterrupted one
-would have: a kill loses the episodes since the last state save, never the run.
+``progress.png`` (redrawn at each checkpoint) and ``state/`` (what ``--resume`` needs).
+The resume state is saved every ``state_every`` episodes at a point where no episode is in
+flight (environments that finish wait for the others), into files of its own that
+``state/loop.json``, written last, names; so a resumed run continues exactly as the
+uninterrupted one would have, and a kill at any moment, even while saving, loses the
+episodes since the last save, never the run.
 """
 
 from __future__ import annotations
@@ -257,20 +259,41 @@ class _State:
         self.prior_episodes = data.get("prior_episodes", 0)  # (absent from states saved before it)
 
 
-def _replay_file(width: int, widths: list[int]) -> str:
-    return "replay.npz" if len(widths) == 1 else f"replay-{width}.npz"
+def _state_files(episodes: int | None, widths: list[int]) -> dict:
+    """The names of one resume state's files (episodes None: as states were saved before they
+    carried the episode count, with one learner.pt and replay.npz for good)."""
+    tag = "" if episodes is None else f"-ep{episodes:06d}"
+    replays = {str(w): f"replay{'' if len(widths) == 1 else f'-{w}'}{tag}.npz" for w in widths}
+    return {"learner": f"learner{tag}.pt", "replays": replays}
 
 
 def _save_state(run: Path, state: _State, learner: D3QNLearner, replays: dict[int, PrioritizedReplay]) -> None:
+    # Each save writes files of its own and loop.json, written last, names them; the last
+    # save's files go only once it is in place. So a kill at any moment leaves one whole
+    # state, never the replay of one save with the weights of another.
     folder = run / "state"
     folder.mkdir(exist_ok=True)
+    files = _state_files(state.episodes, list(replays))
     for width, replay in replays.items():
-        replay.save(folder / _replay_file(width, list(replays)))
-    with atomic_file(folder / "learner.pt") as f:
+        replay.save(folder / files["replays"][str(width)])
+    with atomic_file(folder / files["learner"]) as f:
         torch.save(learner.state_dict(), f)
-    # Written last: a state whose loop.json exists is complete.
     with atomic_file(folder / "loop.json") as f:
-        f.write(json.dumps(state.to_dict()).encode())
+        f.write(json.dumps(state.to_dict() | {"files": files}).encode())
+    keep = {"loop.json", files["learner"], *files["replays"].values()}
+    for path in folder.iterdir():
+        if path.name not in keep:
+            path.unlink()
+
+
+def saved_state(run: str | Path, widths: list[int] | None = None) -> tuple[dict, Path, dict[int, Path]]:
+    """A run's resume state: its counters (loop.json), its learner file and its replay files
+    by observation width (widths: the run's, needed only for a state saved before states
+    named their files)."""
+    folder = Path(run) / "state"
+    loop = json.loads((folder / "loop.json").read_text())
+    files = loop.get("files") or _state_files(None, widths or [])
+    return loop, folder / files["learner"], {int(w): folder / name for w, name in files["replays"].items()}
 
 
 def train(config: TrainConfig, resume: bool = False, progress: bool = True, view=None,
@@ -325,9 +348,10 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
     if init:
         state.prior_episodes = init.metadata.episodes
     if resuming:
-        state.load(json.loads((run / "state" / "loop.json").read_text()))
-        learner.load_state_dict(torch.load(run / "state" / "learner.pt", weights_only=False))
-        replays = {w: PrioritizedReplay.load(run / "state" / _replay_file(w, widths)) for w in widths}
+        loop, learner_file, replay_files = saved_state(run, widths)
+        state.load(loop)
+        learner.load_state_dict(torch.load(learner_file, weights_only=False))
+        replays = {w: PrioritizedReplay.load(file) for w, file in replay_files.items()}
     policy = Policy(learner.online, _metadata(config, state, None))
     nstep = NStep(recipe.n_step, recipe.gamma)
     metrics = _Metrics(run, state.episodes)

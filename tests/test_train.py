@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -13,7 +14,7 @@ import pytest
 import torch
 
 from dacoop.arena import ArenaError
-from dacoop.train import RECIPES, NStep, RunningStd, TrainConfig, load_config, train
+from dacoop.train import RECIPES, NStep, RunningStd, TrainConfig, load_config, saved_state, train
 
 TINY = dataclasses.replace(RECIPES["fast"], episodes=8, n_envs=2, replay_capacity=20_000, learning_starts=300,
                            updates_per_step=0.5, epsilon_decay_episodes=8)
@@ -67,10 +68,36 @@ def test_kill_and_resume_equals_an_uninterrupted_run(tmp_path):
     assert a["episodes"] == b["episodes"] == 8 and a["env_steps"] == b["env_steps"]
     wa, wb = _weights(straight / "last.pt"), _weights(killed / "last.pt")
     assert all(torch.equal(wa[k], wb[k]) for k in wa)
-    ra, rb = (np.load(p / "state" / "replay.npz") for p in (straight, killed))
+    ra, rb = (np.load(*saved_state(p)[2].values()) for p in (straight, killed))
     assert len(ra["obs"]) == len(rb["obs"]) and np.array_equal(ra["priorities"], rb["priorities"])
     lines = (killed / "metrics.jsonl").read_text().splitlines()
     assert [json.loads(x)["episode"] for x in lines if "outcome" in x] == list(range(1, 9))
+
+
+def test_each_state_save_replaces_the_last_one_whole(tmp_path):
+    run = tmp_path / "run"
+    train(dataclasses.replace(_config(run), recipe=dataclasses.replace(TINY, episodes=4)), progress=False,
+          compile=False)
+    loop, learner, replays = saved_state(run)
+    assert loop["episodes"] == 4 and learner.name == "learner-ep000004.pt"
+    assert [p.name for p in replays.values()] == ["replay-ep000004.npz"]
+    # A save killed half-way leaves files of its own that loop.json does not name: the run
+    # resumes from the state it names, and the next save clears them.
+    (run / "state" / "replay-ep000006.npz").write_bytes(b"half a replay")
+    train(dataclasses.replace(_config(run), recipe=dataclasses.replace(TINY, episodes=6)), resume=True,
+          progress=False, compile=False)
+    assert sorted(p.name for p in (run / "state").iterdir()) == ["learner-ep000006.pt", "loop.json",
+                                                                 "replay-ep000006.npz"]
+    # A state saved before states named their files (learner.pt, replay.npz) still resumes.
+    folder = run / "state"
+    loop = json.loads((folder / "loop.json").read_text())
+    del loop["files"]
+    (folder / "loop.json").write_text(json.dumps(loop))
+    (folder / "learner-ep000006.pt").rename(folder / "learner.pt")
+    (folder / "replay-ep000006.npz").rename(folder / "replay.npz")
+    train(dataclasses.replace(_config(run), recipe=dataclasses.replace(TINY, episodes=8)), resume=True,
+          progress=False, compile=False)
+    assert saved_state(run)[0]["episodes"] == 8 and not (folder / "learner.pt").exists()
 
 
 def test_no_threads_is_refused_before_anything_is_written(tmp_path):
@@ -182,9 +209,9 @@ def test_mixed_teams_keep_one_replay_per_team_size_and_resume_exactly(tmp_path):
     config = dataclasses.replace(_config(tmp_path / "a"), recipe=dataclasses.replace(TINY, episodes=4), teams=(3, 5))
     straight = train(config, progress=False, compile=False)
     # Environment 0 has 3 pursuers (observations 5 + 2 * 2 wide), environment 1 has 5 (5 + 2 * 4).
-    replays = {p.name: np.load(p) for p in sorted((straight / "state").glob("replay*.npz"))}
-    assert sorted(replays) == ["replay-13.npz", "replay-9.npz"]
-    assert replays["replay-9.npz"]["obs"].shape[1] == 9 and replays["replay-13.npz"]["obs"].shape[1] == 13
+    replays = {width: np.load(path) for width, path in saved_state(straight)[2].items()}
+    assert sorted(replays) == [9, 13]
+    assert replays[9]["obs"].shape[1] == 9 and replays[13]["obs"].shape[1] == 13
     assert all(len(r["obs"]) > 1000 for r in replays.values())
     assert TrainConfig.from_dict(json.loads((straight / "config.json").read_text())) == config
 
@@ -193,8 +220,8 @@ def test_mixed_teams_keep_one_replay_per_team_size_and_resume_exactly(tmp_path):
     train(resumed, resume=True, progress=False, compile=False)
     wa, wb = _weights(straight / "last.pt"), _weights(tmp_path / "b" / "last.pt")
     assert all(torch.equal(wa[k], wb[k]) for k in wa)
-    for name, a in replays.items():
-        b = np.load(tmp_path / "b" / "state" / name)
+    for width, a in replays.items():
+        b = np.load(saved_state(tmp_path / "b")[2][width])
         assert np.array_equal(a["obs"], b["obs"]) and np.array_equal(a["priorities"], b["priorities"])
 
 
@@ -246,7 +273,7 @@ def test_init_starts_both_networks_from_the_policy(tmp_path):
     run = train(dataclasses.replace(_config(tmp_path / "run"), recipe=recipe, init="default"),
                 progress=False, compile=False)
     shipped = load_policy("default").network.state_dict()
-    learner = torch.load(run / "state" / "learner.pt", weights_only=False)
+    learner = torch.load(saved_state(run)[1], weights_only=False)
     for weights in (_weights(run / "last.pt"), learner["online"], learner["target"]):
         assert all(torch.equal(weights[k], shipped[k]) for k in shipped)
     # Its checkpoints count the shipped policy's episodes as well as its own.
@@ -304,3 +331,19 @@ def test_a_shielded_run_acts_through_the_shield_and_says_so(tmp_path):
                 if '"outcome"' in line)
     assert shield.call_count >= steps and all(call.args[4] is not None for call in shield.call_args_list[:steps])
     assert TrainConfig.from_dict(json.loads((run / "config.json").read_text())).shield is True
+
+
+def test_ctrl_c_says_how_to_go_on(tmp_path):
+    run = tmp_path / "run"
+    proc = subprocess.Popen([sys.executable, "-m", "dacoop.cli", "train", "--out", str(run), "--quiet", "--no-compile"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.time() + 120
+    while not (run / "config.json").exists():  # training has begun
+        assert time.time() < deadline and proc.poll() is None
+        time.sleep(0.1)
+    time.sleep(1.0)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "Traceback" not in stderr
+    assert (f"dacoop train: interrupted; no state was saved yet (one is every 100 episodes): "
+            f"`dacoop train --resume {run}` starts it again") in stderr
