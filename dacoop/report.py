@@ -31,12 +31,9 @@ planner as well (not in the paper: their rows compare with the paper's policy wi
 
 
 def checkpoint_evals(run: Path) -> list[dict]:
-    rows = []
-    for line in (run / "metrics.jsonl").read_text().splitlines():
-        entry = json.loads(line)
-        if "checkpoint" in entry and entry.get("eval"):
-            rows.append(entry)
-    return rows
+    from dacoop.train import read_metrics
+
+    return [entry for entry in read_metrics(run) if "checkpoint" in entry and entry.get("eval")]
 
 
 def load_evals(folder: Path) -> dict[tuple[str, str, int], dict]:
@@ -92,8 +89,9 @@ def rolling_success(successes: list[bool], window: int) -> np.ndarray:
 def run_progress(run: Path, title: str, out: Path, window: int = 100) -> None:
     """One run as it trains: the success of its last `window` training episodes, and each
     checkpoint's greedy success, collisions and time-outs (from its metrics.jsonl)."""
-    entries = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
-    played = [e for e in entries if "outcome" in e]
+    from dacoop.train import read_metrics
+
+    played = [e for e in read_metrics(run) if "outcome" in e]
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(9, 4))
     if played:

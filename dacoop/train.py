@@ -547,6 +547,13 @@ def _plot_progress(run: Path, config: TrainConfig) -> None:
         warnings.warn(f"{run / 'progress.png'}: not drawn ({type(error).__name__}: {error})", stacklevel=2)
 
 
+def read_metrics(run: str | Path) -> list[dict]:
+    """The entries of a run's metrics.jsonl; a run being written (or killed) may end in half a
+    line, which is left out."""
+    lines = (Path(run) / "metrics.jsonl").read_text().splitlines(keepends=True)
+    return [json.loads(line) for line in lines if line.endswith("\n")]
+
+
 class _Metrics:
     """metrics.jsonl, and TensorBoard scalars beside it when TensorBoard is installed.
 
@@ -557,9 +564,9 @@ class _Metrics:
     def __init__(self, run: Path, episodes: int):
         path = run / "metrics.jsonl"
         if path.exists():
-            kept = [line for line in path.read_text().splitlines(keepends=True)
-                    if line.endswith("\n") and json.loads(line).get("episode", 0) <= episodes]
-            path.write_text("".join(kept))
+            kept = [entry for entry in read_metrics(run) if entry.get("episode", 0) <= episodes]
+            with atomic_file(path) as f:
+                f.write("".join(json.dumps(entry) + "\n" for entry in kept).encode())
         self.file = open(path, "a")
         try:
             from torch.utils.tensorboard import SummaryWriter

@@ -16,7 +16,7 @@ import dataclasses
 import json
 from pathlib import Path
 
-from dacoop.train import RECIPES, TrainConfig, train
+from dacoop.train import RECIPES, TrainConfig, read_metrics, train
 
 VARIANTS = {
     "fast": {},
@@ -29,7 +29,7 @@ VARIANTS = {
 
 
 def score(run: Path, episodes: int) -> dict:
-    lines = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
+    lines = read_metrics(run)
     late = [x for x in lines if "outcome" in x and x["episode"] > episodes // 2]
     evals = [x for x in lines if "checkpoint" in x and x.get("eval")]
     last = [x for x in lines if "outcome" in x][-1]

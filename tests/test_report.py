@@ -24,7 +24,8 @@ def test_report_writes_tables_and_figures_from_real_files(tmp_path):
     lines = [{"episode": 1, "outcome": "success", "steps": 300},
              {"checkpoint": "ep000500.pt", "episode": 500, "wall_s": 100.0,
               "eval": {"success": 0.25, "collision": 0.5, "timeout": 0.25}}]
-    (run / "metrics.jsonl").write_text("".join(json.dumps(x) + "\n" for x in lines))
+    # A run being written may end in half a line: it is left out.
+    (run / "metrics.jsonl").write_text("".join(json.dumps(x) + "\n" for x in lines) + '{"episode": 2, "outc')
     # 3 of 4 captures: 75.0 %; its Wilson interval (z 1.96) is 30.1-95.4 %.
     _evaluation(evals / "policy-training-3.json", "policy", "training", 3, ["success"] * 3 + ["collision"])
     _evaluation(evals / "modified-apf-training.json", "modified", "training", 3, ["success", "timeout"])
