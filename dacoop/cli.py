@@ -68,8 +68,10 @@ def _train(args: argparse.Namespace) -> int:
         resume = f"`dacoop train --resume {config.out}`"
         if (Path(config.out) / "state" / "loop.json").exists():
             how = f"{resume} continues from its last saved state, at episode {saved_state(config.out)[0]['episodes']}"
-        else:
+        elif (Path(config.out) / "config.json").exists():
             how = f"no state was saved yet (one is every {config.state_every} episodes): {resume} starts it again"
+        else:
+            how = "before the run began"
         print(f"\ndacoop train: interrupted; {how}", file=sys.stderr)
         return 130
     print(f"run finished: {run}")
