@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 
 from dacoop.arguments import count, output_file, seed
@@ -185,6 +186,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    # SIGTERM (`kill`, `timeout`, a batch scheduler) stops a command as Ctrl-C does: an
+    # evaluation reports what it played, training says how to resume, robots stop.
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
     try:
         return args.run(args)
     except (ValueError, OSError, RuntimeError) as e:

@@ -78,14 +78,19 @@ def test_eval_command_names_a_bad_arena(tmp_path):
     assert "bad.json" in proc.stderr and "invalid JSON" in proc.stderr
 
 
-def test_ctrl_c_reports_the_episodes_played_and_stops_the_workers(tmp_path):
+@pytest.mark.parametrize("stop", ["ctrl-c", "kill"])
+def test_an_interruption_reports_the_episodes_played_and_stops_the_workers(tmp_path, stop):
     out = tmp_path / "eval.json"
-    # Its own process group, as a shell gives a command: Ctrl-C reaches the workers too.
+    # Its own process group, as a shell gives a command: Ctrl-C reaches the workers too, while
+    # `kill PID` (SIGTERM) reaches the command alone.
     proc = subprocess.Popen([sys.executable, "-m", "dacoop.cli", "eval", "--controller", "apf", "--episodes", "5000",
                              "--workers", "2", "--quiet", "--json", str(out)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     time.sleep(12)
-    os.killpg(proc.pid, signal.SIGINT)
+    if stop == "ctrl-c":
+        os.killpg(proc.pid, signal.SIGINT)
+    else:
+        proc.send_signal(signal.SIGTERM)
     stdout, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 130, stderr
     assert "Traceback" not in stderr
@@ -94,7 +99,11 @@ def test_ctrl_c_reports_the_episodes_played_and_stops_the_workers(tmp_path):
     assert data["interrupted"] == {"requested": 5000} and data["episodes"] < 5000
     # What is kept is the evaluation's first episodes, as a shorter one would have played them.
     assert [e["episode"] for e in data["per_episode"]] == list(range(data["episodes"]))
-    assert _running_in_group(proc.pid) == []  # no worker left
+    # No worker left; multiprocessing's resource tracker takes a moment to see the command gone.
+    deadline = time.monotonic() + 10.0
+    while _running_in_group(proc.pid):
+        assert time.monotonic() < deadline, f"processes outlived the evaluation: {_running_in_group(proc.pid)}"
+        time.sleep(0.1)
 
 
 def _running_in_group(pgid: int) -> list[int]:

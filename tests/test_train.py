@@ -2,7 +2,6 @@
 
 import dataclasses
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -333,17 +332,22 @@ def test_a_shielded_run_acts_through_the_shield_and_says_so(tmp_path):
     assert TrainConfig.from_dict(json.loads((run / "config.json").read_text())).shield is True
 
 
-def test_ctrl_c_says_how_to_go_on(tmp_path):
+def test_ctrl_c_says_how_to_go_on(tmp_path, capsys):
+    from unittest import mock
+
+    from dacoop.cli import main
+
     run = tmp_path / "run"
-    proc = subprocess.Popen([sys.executable, "-m", "dacoop.cli", "train", "--out", str(run), "--quiet", "--no-compile"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
-    deadline = time.time() + 120
-    while not (run / "config.json").exists():  # training has begun
-        assert time.time() < deadline and proc.poll() is None
-        time.sleep(0.1)
-    time.sleep(1.0)
-    os.killpg(proc.pid, signal.SIGINT)
-    _, stderr = proc.communicate(timeout=60)
-    assert proc.returncode == 130 and "Traceback" not in stderr
-    assert (f"dacoop train: interrupted; no state was saved yet (one is every 100 episodes): "
-            f"`dacoop train --resume {run}` starts it again") in stderr
+    with mock.patch("dacoop.train.train", side_effect=KeyboardInterrupt):
+        assert main(["train", "--out", str(run)]) == 130
+        assert "dacoop train: interrupted; before the run began" in capsys.readouterr().err
+        run.mkdir()
+        (run / "config.json").write_text(json.dumps(_config(run).to_dict()))
+        assert main(["train", "--resume", str(run)]) == 130
+        assert (f"interrupted; no state was saved yet (one is every 2 episodes): `dacoop train --resume {run}` "
+                f"starts it again") in capsys.readouterr().err
+        (run / "state").mkdir()
+        (run / "state" / "loop.json").write_text(json.dumps({"episodes": 200}))
+        assert main(["train", "--resume", str(run)]) == 130
+        assert (f"interrupted; `dacoop train --resume {run}` continues from its last saved state, at episode 200"
+                ) in capsys.readouterr().err
