@@ -379,7 +379,9 @@ def mutated_training(draw):
         elif action == "replace":
             parent[key] = draw(json_values)
         elif action == "extreme":
-            parent[key] = draw(st.sampled_from(EXTREMES))
+            # A copy: EXTREMES holds lists and dicts that a later nudge would change for good,
+            # and with them what the next examples draw (Hypothesis calls that flaky).
+            parent[key] = copy.deepcopy(draw(st.sampled_from(EXTREMES)))
         elif isinstance(value, float):
             parent[key] = value + draw(st.floats(-1.0, 1.0))
         elif isinstance(value, int):
