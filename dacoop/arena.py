@@ -228,11 +228,12 @@ def _bounds(ob: Box | Polygon | Circle) -> tuple[float, float, float, float]:
     return min(xs), min(ys), max(xs), max(ys)
 
 
-def _point_segment_distance(p: Xy, a: Xy, b: Xy) -> float:
-    ex, ey, px, py = b[0] - a[0], b[1] - a[1], p[0] - a[0], p[1] - a[1]
+def _point_segment_distance(x, y, a: Xy, b: Xy):
+    """Distance from the point (x, y), floats or arrays of points, to the segment a-b."""
+    ex, ey, px, py = b[0] - a[0], b[1] - a[1], x - a[0], y - a[1]
     length2 = ex * ex + ey * ey
-    t = min(1.0, max(0.0, (px * ex + py * ey) / length2)) if length2 > 0.0 else 0.0
-    return math.hypot(px - t * ex, py - t * ey)
+    t = np.clip((px * ex + py * ey) / length2, 0.0, 1.0) if length2 > 0.0 else 0.0
+    return np.hypot(px - t * ex, py - t * ey)
 
 
 def _separated(a: list[Xy], b: list[Xy]) -> bool:
@@ -251,7 +252,7 @@ def _convex_distance(a: list[Xy], b: list[Xy]) -> float:
     """Distance between two convex CCW polygons; 0 when they overlap or touch."""
     if not _separated(a, b):
         return 0.0
-    return min(_point_segment_distance(p, q0, q1)
+    return min(float(_point_segment_distance(*p, q0, q1))
                for poly, other in ((a, b), (b, a)) for p in poly
                for q0, q1 in zip(other, other[1:] + other[:1]))
 
@@ -372,11 +373,10 @@ def _surface_distance(ob: Box | Polygon | Circle, x: np.ndarray, y: np.ndarray) 
     vertices = ob.polygon_vertices()
     inside = np.ones(x.shape, dtype=bool)
     distance = np.full(x.shape, np.inf)
-    for (ax, ay), (bx, by) in zip(vertices, vertices[1:] + vertices[:1]):
-        ex, ey, px, py = bx - ax, by - ay, x - ax, y - ay
-        inside &= ex * py - ey * px >= 0.0  # left of every edge of a counter-clockwise outline
-        t = np.clip((px * ex + py * ey) / (ex * ex + ey * ey), 0.0, 1.0)
-        distance = np.minimum(distance, np.hypot(px - t * ex, py - t * ey))
+    for a, b in zip(vertices, vertices[1:] + vertices[:1]):
+        # Left of every edge of a counter-clockwise outline.
+        inside &= (b[0] - a[0]) * (y - a[1]) - (b[1] - a[1]) * (x - a[0]) >= 0.0
+        distance = np.minimum(distance, _point_segment_distance(x, y, a, b))
     return np.where(inside, 0.0, distance)
 
 
