@@ -67,16 +67,21 @@ def learning_curve(runs: dict[str, Path], apf_success: float | None, out: Path) 
         ax.plot(PAPER_CURVE_EPISODES, values, "--", alpha=0.6, label=f"{label} (paper)")
     if apf_success is not None:
         ax.axhline(100 * apf_success, color="grey", linestyle=":", label="modified APF (ours)")
+    _save_over_episodes(fig, ax, "success rate (%)", "Arena (a), 3 pursuers: greedy success of each checkpoint", out)
+
+
+def _save_over_episodes(fig, ax, ylabel: str, title: str, out: Path) -> None:
+    """Finish and write a figure of percentages against training episodes."""
     ax.set_xlabel("training episodes")
-    ax.set_ylabel("success rate (%)")
+    ax.set_ylabel(ylabel)
     ax.set_ylim(0, 100)
     ax.grid(alpha=0.3)
     # Beside the plot, not on it: with several runs a legend inside covers their points.
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-    ax.set_title("Arena (a), 3 pursuers: greedy success of each checkpoint")
+    ax.set_title(title, fontsize=10)
     fig.tight_layout()
     fig.savefig(out, dpi=120)
-    plt.close(fig)
+    _pyplot().close(fig)
 
 
 def rolling_success(successes: list[bool], window: int) -> np.ndarray:
@@ -102,15 +107,7 @@ def run_progress(run: Path, title: str, out: Path, window: int = 100) -> None:
     episodes = [r["episode"] for r in rows]
     for outcome, style in (("success", "o-"), ("collision", "x--"), ("timeout", "s:")):
         ax.plot(episodes, [100 * r["eval"][outcome] for r in rows], style, label=f"checkpoints: {outcome} (greedy)")
-    ax.set_xlabel("training episodes")
-    ax.set_ylabel("share of episodes (%)")
-    ax.set_ylim(0, 100)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-    ax.set_title(title, fontsize=10)
-    fig.tight_layout()
-    fig.savefig(out, dpi=100)
-    plt.close(fig)
+    _save_over_episodes(fig, ax, "share of episodes (%)", title, out)
 
 
 def bars(groups: list[str], series: dict[str, list[float | None]], title: str, out: Path) -> None:
