@@ -187,13 +187,16 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     # SIGTERM (`kill`, `timeout`, a batch scheduler) stops a command as Ctrl-C does: an
-    # evaluation reports what it played, training says how to resume, robots stop.
-    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    # evaluation reports what it played, training says how to resume, robots stop. Only for
+    # the command's time: a program that calls main() keeps its own handler afterwards.
+    previous = signal.signal(signal.SIGTERM, signal.default_int_handler)
     try:
         return args.run(args)
     except (ValueError, OSError, RuntimeError) as e:
         print(f"dacoop {args.command}: error: {e}", file=sys.stderr)
         return 1
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

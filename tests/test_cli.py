@@ -1,7 +1,9 @@
 """The command line refuses a bad value before it starts work, naming the option and the reason."""
 
+import signal
 import subprocess
 import sys
+from unittest import mock
 
 import pytest
 
@@ -29,6 +31,16 @@ def test_a_bad_value_stops_the_command_with_the_option_named(argv, message, caps
         main(argv)
     assert exit.value.code == 2
     assert message in capsys.readouterr().err
+
+
+def test_sigterm_is_ctrl_c_while_a_command_runs_and_only_then(capsys):
+    seen = []
+    with mock.patch("dacoop.cli._arena_check", side_effect=lambda args: seen.append(signal.getsignal(signal.SIGTERM))
+                    or 0):
+        before = signal.getsignal(signal.SIGTERM)
+        assert main(["arena", "check", "training"]) == 0
+    assert seen == [signal.default_int_handler]
+    assert signal.getsignal(signal.SIGTERM) is before
 
 
 def test_recording_into_a_file_is_refused(tmp_path, capsys):
