@@ -58,6 +58,8 @@ class EpisodeResult:
     episode: int
     outcome: str
     steps: int
+    captured: int | None = None
+    """Pursuers that had captured when the episode ended (None where it was not recorded)."""
     teleop: bool = False
 
 
@@ -87,6 +89,21 @@ class EvalResult:
         steps = [e.steps for e in self.episodes if e.outcome == "success"]
         return float(np.mean(steps)) if steps else None
 
+    def captures(self) -> list[int]:
+        """Pursuers captured by the end of each episode that recorded it."""
+        return [e.captured for e in self.episodes if e.captured is not None]
+
+    def capture_summary(self) -> dict | None:
+        """Episodes in which at least one pursuer captured (whatever the outcome), and the mean
+        number of pursuers that had captured by the end; None if no episode recorded it.
+        With more pursuers the two part: every pursuer must capture for a success."""
+        captures = self.captures()
+        if not captures:
+            return None
+        k, n = sum(c > 0 for c in captures), len(captures)
+        lo, hi = wilson_interval(k, n)
+        return {"count": k, "rate": k / n, "ci95": [lo, hi], "mean_pursuers": float(np.mean(captures))}
+
     def summary(self) -> dict:
         n = len(self.episodes)
         out = {"controller": self.controller, "arena": self.arena, "n_pursuers": self.n_pursuers,
@@ -100,6 +117,7 @@ class EvalResult:
         steps = self.mean_capture_steps()
         out["mean_capture_steps"] = steps
         out["mean_capture_time_s"] = None if steps is None else steps * _DT_S
+        out["any_capture"] = self.capture_summary()
         return out
 
     def format(self) -> str:
@@ -114,6 +132,11 @@ class EvalResult:
             lines.append(f"  {outcome:<9} {100 * o['rate']:5.1f} %  (95 % CI {100 * lo:.1f} - {100 * hi:.1f} %, {o['count']})")
         steps = s["mean_capture_steps"]
         lines.append("  mean capture time " + ("-" if steps is None else f"{steps:.1f} steps ({steps * _DT_S:.1f} s)"))
+        if (c := s["any_capture"]) is not None:
+            lo, hi = c["ci95"]
+            lines.append(f"  at least one pursuer captured in {100 * c['rate']:.1f} % (95 % CI {100 * lo:.1f} - "
+                         f"{100 * hi:.1f} %, {c['count']}); {c['mean_pursuers']:.2f} of {s['n_pursuers']} "
+                         "pursuers captured per episode")
         return "\n".join(lines)
 
     def write_json(self, path: str | Path) -> None:
@@ -122,15 +145,16 @@ class EvalResult:
         Path(path).write_text(json.dumps(data, indent=2) + "\n")
 
 
-def play_episode(env: PursuitEnv, controller, seed: int, view=None, caption: str = "") -> tuple[str, int]:
-    """Play one episode to its end; return (outcome, steps). view: an optional LiveView."""
+def play_episode(env: PursuitEnv, controller, seed: int, view=None, caption: str = "") -> tuple[str, int, int]:
+    """Play one episode to its end; return (outcome, steps, pursuers that had captured).
+    view: an optional LiveView."""
     obs, _ = env.reset(seed=seed)
     while True:
         obs, _, terminated, truncated, info = controller.step(env, obs)
         if view is not None and view.wants_frame():
             view.publish(env.snapshot(), caption)
         if terminated or truncated:
-            return info["outcome"], info["step"]
+            return info["outcome"], info["step"], int(np.count_nonzero(info["captured"]))
 
 
 class EvaluationInterrupted(KeyboardInterrupt):
@@ -184,8 +208,8 @@ def _play(result: EvalResult, env, controller, env_spec: EnvSpec, controller_spe
     if view is not None:
         for k in range(episodes):
             caption = f"evaluation: {controller.name}, episode {k + 1} of {episodes}"
-            outcome, steps = play_episode(env, controller, episode_seed(seed, k), view, caption)
-            _collect(result, [EpisodeResult(k, outcome, steps)], bar)
+            played = play_episode(env, controller, episode_seed(seed, k), view, caption)
+            _collect(result, [EpisodeResult(k, *played)], bar)
         return
     chunk = 10
     jobs = [(env_spec, controller_spec, seed, list(range(i, min(i + chunk, episodes)))) for i in range(0, episodes, chunk)]

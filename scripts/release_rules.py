@@ -17,8 +17,14 @@ obstacle point. This script plays the episodes of `dacoop eval` (same seeds) fou
   stands too), and the episode succeeds if every pursuer captures before step 1000. (Their
   script also makes such a pursuer an obstacle point for the others and widens everyone's
   capture distance to 0.3 m while it stands; those two are left out here.)
+- kinematic, captured passable: as kinematic, and a pursuer that has captured is no longer a
+  teammate to collide with (it stays an obstacle point for the others' field and
+  observation). This asks whether the paper's runs with 4 to 6 pursuers, for which the
+  release has no code, counted the contacts with captured teammates that end most of our
+  episodes with larger teams.
 
     python scripts/release_rules.py --episodes 1000 --seed 1000
+    python scripts/release_rules.py --pursuers 5 --episodes 1000 --seed 1000
 """
 
 from __future__ import annotations
@@ -38,6 +44,16 @@ from dacoop.physics import Contacts, Physics
 
 FREEZE_M = 0.03
 """The release stops the evader once its centre is this close to an obstacle point."""
+
+
+RULES = {
+    "simulator": None,
+    "kinematic": dict(evader_law=False),
+    "release": dict(evader_law=True),
+    "release, counted as theirs": dict(evader_law=True, their_count=True),
+    "kinematic, captured passable": dict(evader_law=False, pass_captured=True),
+}
+"""Each rule set's ReleaseEnv settings (None: the simulator as shipped)."""
 
 
 class KinematicPhysics(Physics):
@@ -61,10 +77,11 @@ class ReleaseEnv(PursuitEnv):
     """Kinematic robots; with evader_law, the evader frozen within FREEZE_M of an obstacle
     point (its obstacle law is release_gain while play() runs it)."""
 
-    def __init__(self, arena: str, n_pursuers: int | None, evader_law: bool, their_count: bool = False, **kwargs):
+    def __init__(self, arena: str, n_pursuers: int | None, evader_law: bool, their_count: bool = False,
+                 pass_captured: bool = False, **kwargs):
         super().__init__(arena, n_pursuers, **kwargs)
         self.physics = KinematicPhysics(self.arena, self.n, self.world.robot_radius_m)
-        self.evader_law, self.their_count = evader_law, their_count
+        self.evader_law, self.their_count, self.pass_captured = evader_law, their_count, pass_captured
         self.froze = False
         self.standing: list[int] = []
         """With their_count: the pursuers that collided in the last step, held still in the next."""
@@ -83,6 +100,14 @@ class ReleaseEnv(PursuitEnv):
             self.outcome = info["outcome"] = "timeout" if self.step_count >= self.world.max_steps else None
             terminated, truncated = False, self.outcome == "timeout"
         return obs, rewards, terminated, truncated, info
+
+    def _sense(self) -> None:
+        super()._sense()
+        if self.pass_captured:  # the collision test sees the teammates still hunting only
+            self._teammate_distance = [
+                min((d for d, done in zip(row, self._captured) if not done), default=math.inf)
+                for row in self._pair_distance
+            ]
 
     def _evader_velocity(self) -> list[float]:
         if self.evader_law and not self._any_captured:
@@ -111,23 +136,22 @@ def main() -> None:
     parser.add_argument("--pursuers", type=int, default=None)
     parser.add_argument("--episodes", type=int, default=1000)
     parser.add_argument("--seed", type=int, default=1000)
+    parser.add_argument("--rules", nargs="+", choices=list(RULES), default=list(RULES),
+                        help="which rules to play (default: all)")
     args = parser.parse_args()
     spec = spec_from_args(args)
     controller = spec.build()
     print(f"{controller.name}, {args.arena}, {args.episodes} episodes (seed {args.seed}):")
     common = dict(mode="eval", action_space=spec.action_space())
-    envs = {
-        "simulator": PursuitEnv(args.arena, args.pursuers, **common),
-        "kinematic": ReleaseEnv(args.arena, args.pursuers, evader_law=False, **common),
-        "release": ReleaseEnv(args.arena, args.pursuers, evader_law=True, **common),
-        "release, counted as theirs": ReleaseEnv(args.arena, args.pursuers, evader_law=True, their_count=True, **common),
-    }
-    for rules, env in envs.items():
+    for rules in args.rules:
+        settings = RULES[rules]
+        env = (PursuitEnv(args.arena, args.pursuers, **common) if settings is None
+               else ReleaseEnv(args.arena, args.pursuers, **settings, **common))
         result, froze = play(env, controller, args.seed, args.episodes)
         rates = ", ".join(f"{o} {100 * result.rate(o):.1f} %" for o in OUTCOMES)
         steps = result.mean_capture_steps()
         mean = "-" if steps is None else f"{steps:.1f}"
-        print(f"  {rules:26s}  {rates}, mean capture time {mean} steps, evader frozen in {froze} episodes")
+        print(f"  {rules:28s}  {rates}, mean capture time {mean} steps, evader frozen in {froze} episodes")
 
 
 if __name__ == "__main__":

@@ -13,7 +13,7 @@ import pytest
 
 from dacoop import PursuitEnv
 from dacoop.controllers import ControllerSpec, ModifiedApf
-from dacoop.evaluate import EnvSpec, episode_seed, evaluate, wilson_interval
+from dacoop.evaluate import EnvSpec, EpisodeResult, EvalResult, episode_seed, evaluate, wilson_interval
 from tests.conftest import make_arena
 
 
@@ -38,6 +38,32 @@ def test_results_do_not_depend_on_the_number_of_workers():
     one = evaluate(EnvSpec("training", 3), spec, 4, seed=7)
     two = evaluate(EnvSpec("training", 3), spec, 4, seed=7, workers=2)
     assert one.episodes == two.episodes
+
+
+def test_capture_summary_counts_episodes_with_any_capture_by_hand():
+    result = EvalResult("x", "training", 4, 0)
+    # Captured pursuers at the end: 4 (a success), 2 and 0 (collisions), 3 (a time-out), and
+    # one episode that did not record it (a viewer's), left out of both numbers.
+    for k, (outcome, captured) in enumerate([("success", 4), ("collision", 2), ("collision", 0),
+                                             ("timeout", 3), ("collision", None)]):
+        result.episodes.append(EpisodeResult(k, outcome, 100, captured))
+    summary = result.summary()["any_capture"]
+    assert summary["count"] == 3 and summary["rate"] == 0.75
+    assert summary["ci95"] == list(wilson_interval(3, 4))
+    assert summary["mean_pursuers"] == 2.25  # (4 + 2 + 0 + 3) / 4
+    assert "at least one pursuer captured in 75.0 %" in result.format()
+    assert "2.25 of 4 pursuers captured per episode" in result.format()
+    assert EvalResult("x", "training", 3, 0).summary()["any_capture"] is None
+
+
+def test_evaluation_records_how_many_pursuers_captured():
+    result = evaluate(EnvSpec("training", 4), ControllerSpec("policy"), 10, seed=1000)
+    for e in result.episodes:
+        assert 0 <= e.captured <= 4
+        # A success needs every pursuer; a time-out or collision leaves one at least still hunting.
+        assert (e.captured == 4) == (e.outcome == "success")
+    # Teams of 4 fail mostly after a capture (docs/results.md): some of these end part-captured.
+    assert any(0 < e.captured < 4 for e in result.episodes)
 
 
 def test_controller_labels_name_the_kind_the_policy_and_the_layers():

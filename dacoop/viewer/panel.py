@@ -84,7 +84,7 @@ class WatchedEpisodes:
     episodes: list[EpisodeResult] = field(default_factory=list)
 
     def add(self, outcome: str, steps: int, teleop: bool) -> None:
-        self.episodes.append(EpisodeResult(len(self.episodes), outcome, steps, teleop))
+        self.episodes.append(EpisodeResult(len(self.episodes), outcome, steps, teleop=teleop))
 
     def summary_markdown(self) -> str:
         own = [e for e in self.episodes if not e.teleop]
