@@ -19,6 +19,10 @@ time-outs are) or farther, and whether the captured ones had left room for them 
 capture ring (below) at the end: an evader in a corner, with its first captor across the
 diagonal, leaves none.
 
+It breaks the outcomes down by where the spawn row began (the first pursuer's x, in
+--spawn-bins equal bins): in arena (b) a row that starts beside the gap still ends in the
+corner at the other end in most episodes.
+
 It also says whether the team could fit where the evader stopped (at the first capture):
 the pursuers still hunting end on the capture ring (0.3 m from the evader's centre), at
 least 0.2 m from each other and from the pursuers already captured, and 0.1 m clear of
@@ -57,6 +61,7 @@ def main() -> None:
                              "and the others beyond contact (default 0.01, the shield's)")
     parser.add_argument("--cell", type=float, default=0.25, help="side of the squares collisions are counted in (m)")
     parser.add_argument("--places", type=int, default=5, help="how many of the commonest squares to print")
+    parser.add_argument("--spawn-bins", type=int, default=4, help="bins of the spawn row's start for the outcomes")
     parser.add_argument("--plot", metavar="PNG", help="also draw where the pursuers collided on the arena")
     args = parser.parse_args()
     spec = spec_from_args(args)
@@ -64,8 +69,10 @@ def main() -> None:
     env = PursuitEnv(args.arena, args.pursuers, mode="eval", action_space=spec.action_space())
     outcomes, hits, cramped, stuck, places, steering = (Counter() for _ in range(6))
     spots: dict[str, list[np.ndarray]] = {}
+    starts, ends = [], []  # per episode: the row's start x; the outcome and the squares collided in
     for k in range(args.episodes):
         obs, _ = env.reset(seed=episode_seed(args.seed, k))
+        starts.append(env.physics.positions[0, 0])
         room = None
         while True:
             before = env.snapshot()
@@ -78,6 +85,7 @@ def main() -> None:
                 break
         outcomes[info["outcome"]] += 1
         s = env.snapshot()
+        ends.append((info["outcome"], {_square(s.pursuer_positions[i], args.cell) for i in np.flatnonzero(s.collided)}))
         if info["outcome"] == "timeout":
             hunting = s.pursuer_positions[~s.captured]
             near = (np.linalg.norm(hunting - s.evader_position, axis=1) < 0.5).all()
@@ -99,7 +107,7 @@ def main() -> None:
                 what = "an obstacle"
             near = np.linalg.norm(s.pursuer_positions[i] - s.evader_position) < 0.5
             hits[(what, int(s.captured.sum()), "near the evader" if near else "away from it")] += 1
-            places[tuple(np.floor(s.pursuer_positions[i] / args.cell).astype(int))] += 1
+            places[_square(s.pursuer_positions[i], args.cell)] += 1
             spots.setdefault("hit a teammate" if hit_teammate else "hit an obstacle", []).append(s.pursuer_positions[i])
             steering[_steering(s, i)] += 1
     print(", ".join(f"{o} {n}" for o, n in outcomes.most_common()), f"in {args.episodes} episodes")
@@ -112,6 +120,8 @@ def main() -> None:
     for (cx, cy), n in places.most_common(args.places):
         x0, y0 = cx * args.cell, cy * args.cell
         print(f"  {n:4d}  x {x0:.2f}-{x0 + args.cell:.2f} m, y {y0:.2f}-{y0 + args.cell:.2f} m")
+    if places:
+        _by_start(np.array(starts), ends, places.most_common(1)[0][0], args.cell, args.spawn_bins)
     print("colliding pursuers, by their last decision: " + ", ".join(f"{n} {how}" for how, n in steering.most_common()))
     print("time-outs, by pursuers captured, where the ones still hunting ended, and whether the captured "
           "ones had left them room on the capture ring:")
@@ -138,6 +148,28 @@ def ring_room(env: PursuitEnv, evader: np.ndarray, captured: np.ndarray, margin_
     for teammate in captured:
         free &= np.linalg.norm(ring - teammate, axis=1) >= gap_m
     return len(captured) + ring_capacity(free, 2.0 * np.arcsin(gap_m / (2.0 * ring_m)))
+
+
+def _square(position: np.ndarray, cell_m: float) -> tuple[int, int]:
+    return tuple(np.floor(position / cell_m).astype(int))
+
+
+def _by_start(starts: np.ndarray, ends: list, top: tuple[int, int], cell_m: float, bins: int) -> None:
+    """Outcomes by where the spawn row began, and how often a pursuer collided in the square top."""
+    edges = np.linspace(starts.min(), starts.max(), bins + 1)
+    which = np.clip(np.searchsorted(edges, starts, side="right") - 1, 0, bins - 1)
+    x0, y0 = top[0] * cell_m, top[1] * cell_m
+    print(f"by the spawn row's start (the first pursuer's x): success, collision, and a collision in the "
+          f"commonest square (x {x0:.2f}-{x0 + cell_m:.2f} m, y {y0:.2f}-{y0 + cell_m:.2f} m):")
+    for b in range(bins):
+        mine = [end for end, w in zip(ends, which) if w == b]
+        n = len(mine)
+        if not n:
+            continue
+        rate = [100 * sum(test(outcome, squares) for outcome, squares in mine) / n for test in (
+            lambda o, sq: o == "success", lambda o, sq: o == "collision", lambda o, sq: top in sq)]
+        print(f"  x {edges[b]:.2f}-{edges[b + 1]:.2f} m: {n:4d} episodes, success {rate[0]:.1f} %, "
+              f"collision {rate[1]:.1f} %, in that square {rate[2]:.1f} %")
 
 
 def _steering(s, i: int) -> str:
