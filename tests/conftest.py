@@ -2,9 +2,17 @@
 
 from __future__ import annotations
 
+import signal
+
 import pytest
 
 from dacoop.arena import Arena
+
+# A shell without job control starts a command run in the background (`pytest ... &`) with
+# SIGINT ignored, and the commands the tests start would inherit that: the Ctrl-C tests
+# would then test nothing but the shell. Give the suite Python's own Ctrl-C back.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def make_arena(obstacles=(), size=(3.6, 5.0), pursuer_region=((0.2, 3.4), (0.2, 0.8)),
