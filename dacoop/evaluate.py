@@ -89,15 +89,11 @@ class EvalResult:
         steps = [e.steps for e in self.episodes if e.outcome == "success"]
         return float(np.mean(steps)) if steps else None
 
-    def captures(self) -> list[int]:
-        """Pursuers captured by the end of each episode that recorded it."""
-        return [e.captured for e in self.episodes if e.captured is not None]
-
     def capture_summary(self) -> dict | None:
         """Episodes in which at least one pursuer captured (whatever the outcome), and the mean
         number of pursuers that had captured by the end; None if no episode recorded it.
         With more pursuers the two part: every pursuer must capture for a success."""
-        captures = self.captures()
+        captures = [e.captured for e in self.episodes if e.captured is not None]
         if not captures:
             return None
         k, n = sum(c > 0 for c in captures), len(captures)
