@@ -166,10 +166,11 @@ def _by_start(starts: np.ndarray, ends: list, top: tuple[int, int], cell_m: floa
         n = len(mine)
         if not n:
             continue
-        rate = [100 * sum(test(outcome, squares) for outcome, squares in mine) / n for test in (
-            lambda o, sq: o == "success", lambda o, sq: o == "collision", lambda o, sq: top in sq)]
-        print(f"  x {edges[b]:.2f}-{edges[b + 1]:.2f} m: {n:4d} episodes, success {rate[0]:.1f} %, "
-              f"collision {rate[1]:.1f} %, in that square {rate[2]:.1f} %")
+        success = sum(outcome == "success" for outcome, _ in mine)
+        collision = sum(outcome == "collision" for outcome, _ in mine)
+        there = sum(top in squares for _, squares in mine)
+        print(f"  x {edges[b]:.2f}-{edges[b + 1]:.2f} m: {n:4d} episodes, success {100 * success / n:.1f} %, "
+              f"collision {100 * collision / n:.1f} %, in that square {100 * there / n:.1f} %")
 
 
 def _steering(s, i: int) -> str:
