@@ -92,7 +92,7 @@ class EvalResult:
     def capture_summary(self) -> dict | None:
         """Episodes in which at least one pursuer captured (whatever the outcome), and the mean
         number of pursuers that had captured by the end; None if no episode recorded it.
-        With more pursuers the two part: every pursuer must capture for a success."""
+        With larger teams these drift away from the success rate, which needs every pursuer."""
         captures = [e.captured for e in self.episodes if e.captured is not None]
         if not captures:
             return None
