@@ -45,7 +45,8 @@ def _train(args: argparse.Namespace) -> int:
     from dacoop.train import RECIPES, TrainConfig, load_config, saved_state, train
 
     overrides = (("episodes", args.episodes), ("updates_per_step", args.updates_per_step),
-                 ("epsilon_start", args.epsilon_start), ("lr", args.lr), ("lr_end", args.lr_end))
+                 ("epsilon_start", args.epsilon_start), ("lr", args.lr), ("lr_end", args.lr_end),
+                 ("gamma", args.gamma))
     changes = {k: v for k, v in overrides if v is not None}
     if args.resume:
         config = load_config(args.resume)
@@ -148,6 +149,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--lr", type=float, help="override the recipe's learning rate (Adam)")
     tr.add_argument("--lr-end", type=float,
                     help="decay the learning rate linearly to this over the training episodes")
+    tr.add_argument("--gamma", type=float,
+                    help="override the recipe's discount (the reward's potential shaping keeps the spec's 0.99)")
     tr.add_argument("--checkpoint-every", type=int, default=500,
                     help="episodes between checkpoints (each evaluated greedily as training goes)")
     tr.add_argument("--teams", type=_team_sizes, metavar="N,N,...",

@@ -500,6 +500,8 @@ def _check_overrides(recipe: Recipe) -> None:
     for name, value in (("lr", recipe.lr), ("lr_end", recipe.lr_end)):
         if value is not None and not value > 0.0:
             raise ValueError(f"{name} must be above 0, got {value}")
+    if not 0.0 < recipe.gamma < 1.0:
+        raise ValueError(f"gamma must be between 0 and 1 (both excluded), got {recipe.gamma}")
 
 
 EXTENSIBLE = ("episodes", "updates_per_step")

@@ -255,6 +255,8 @@ def test_environments_take_the_training_arenas_in_turn(tmp_path):
      "epsilon_start must be between 0 and 1, got 1.5"),
     ({"recipe": dataclasses.replace(TINY, episodes=0)}, ValueError, "episodes must be at least 1, got 0"),
     ({"recipe": dataclasses.replace(TINY, lr_end=0.0)}, ValueError, "lr_end must be above 0, got 0.0"),
+    ({"recipe": dataclasses.replace(TINY, gamma=1.0)}, ValueError,
+     r"gamma must be between 0 and 1 \(both excluded\), got 1.0"),
     ({"checkpoint_every": 0}, ValueError, "checkpoint_every must be at least 1, got 0"),
 ])
 def test_bad_settings_are_refused_before_anything_is_written(tmp_path, change, error, message):
@@ -300,10 +302,10 @@ def test_train_command_reads_team_sizes_and_arenas_and_names_bad_ones(capsys):
 
     args = build_parser().parse_args(["train", "--teams", "3,4,5,6", "--init", "default", "--epsilon-start", "0.1",
                                       "--lr", "1e-4", "--lr-end", "1e-5", "--checkpoint-every", "250",
-                                      "--train-arenas", "training,gap-left", "--out", "runs/x"])
+                                      "--train-arenas", "training,gap-left", "--gamma", "0.995", "--out", "runs/x"])
     assert (args.teams, args.init, args.epsilon_start) == ((3, 4, 5, 6), "default", 0.1)
     assert args.train_arenas == ("training", "gap-left")
-    assert (args.lr, args.lr_end, args.checkpoint_every) == (1e-4, 1e-5, 250)
+    assert (args.lr, args.lr_end, args.checkpoint_every, args.gamma) == (1e-4, 1e-5, 250, 0.995)
     for bad, reason in (("3,x", "integers separated by commas, got '3,x'"), ("3,0", "at least 1, got '3,0'")):
         with pytest.raises(SystemExit):
             build_parser().parse_args(["train", "--teams", bad])
