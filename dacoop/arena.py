@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING, Annotated, Literal, TextIO, Union
 import numpy as np
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from dacoop.files import UserFileError, read_user_file
 from dacoop.params import WorldParams
 
 if TYPE_CHECKING:
@@ -220,6 +221,11 @@ class Arena(_Data):
 
 # --- exact geometry for validation (a few vertices each, so plain floats) ---------------------
 
+def _interval_gap(a: Xy, b: Xy) -> float:
+    """Distance between two closed intervals (0 where they overlap)."""
+    return max(0.0, b[0] - a[1], a[0] - b[1])
+
+
 def _bounds(ob: Box | Polygon | Circle) -> tuple[float, float, float, float]:
     if isinstance(ob, Circle):
         (x, y), r = ob.center_m, ob.radius_m
@@ -294,7 +300,13 @@ def _geometry_problems(arena: Arena) -> list[tuple[str, str]]:
             if clearance < r - TOLERANCE_M:
                 problems.append((f"spawn.{key}", f"overlaps {_label(i, ob)}: a robot centred in the region "
                                  f"comes within {clearance:.3g} m of it, need at least {r:g} m"))
-    p = arena.spawn.pursuers
+    p, e = arena.spawn.pursuers, arena.spawn.evader
+    gap = math.hypot(_interval_gap(p.x_m, e.x_m), _interval_gap(p.y_m, e.y_m))
+    if gap < 2.0 * r - TOLERANCE_M:
+        # Refused rather than drawn apart: a redraw would change the spawn rule's draw order
+        # (spec section 1), and two regions this close are a mistake in the file.
+        problems.append(("spawn.evader", f"comes within {gap:.3g} m of spawn.pursuers: the evader could start "
+                         f"inside a pursuer; keep the regions at least two robot radii ({2.0 * r:g} m) apart"))
     if p.row_spacing_m < 2.0 * r - TOLERANCE_M:
         problems.append(("spawn.pursuers.row_spacing_m", f"must be at least two robot radii ({2.0 * r:g} m) "
                          f"so pursuers do not overlap, got {p.row_spacing_m:g}"))
@@ -490,11 +502,9 @@ def load_arena(source: Arena | str | os.PathLike[str]) -> Arena:
         return source
     file = ARENAS.file(source)
     try:
-        data = file.read_bytes()
-    except FileNotFoundError:
-        raise ArenaError(str(file), [("", "no such file")]) from None
-    except (OSError, ValueError) as error:  # ValueError: a NUL in the path
-        raise ArenaError(str(file), [("", f"cannot read: {getattr(error, 'strerror', None) or error}")]) from None
+        data = read_user_file(file)
+    except UserFileError as error:
+        raise ArenaError(str(file), [("", error.reason)]) from None
     return parse_arena(data, str(file))
 
 

@@ -64,6 +64,13 @@ def output_folder(text: str) -> str:
     return text
 
 
+def existing_folder(text: str) -> str:
+    """A folder that exists."""
+    if not os.path.isdir(text):
+        raise argparse.ArgumentTypeError(f"{text} is not a folder")
+    return text
+
+
 def output_file(text: str) -> str:
     """A file to write when the work is done: checked first, so a typo does not cost the run.
     Its missing parent folders are made when it is written."""

@@ -22,6 +22,7 @@ import dataclasses
 import datetime
 import importlib.resources
 import os
+import pickle
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -34,7 +35,7 @@ from dacoop import __version__
 from dacoop.endgame import EndgameParams, EndgamePlanner
 from dacoop.observation import LAYOUT_VERSION, N_LOCAL, SLOT_SIZE
 from dacoop.params import ACTION_TABLE, N_ACTIONS, heading_table
-from dacoop.replay import atomic_file
+from dacoop.files import UserFileError, atomic_file, check_regular_file
 from dacoop.shield import ShieldParams, shield_actions
 
 TEAMMATE_FEATURES = 128
@@ -236,8 +237,30 @@ class PolicyMetadata:
             raise CheckpointMismatch(
                 f"{source}: metadata fields missing {sorted(missing)}, unknown {sorted(unknown)}"
             )
-        table = tuple(tuple(float(v) for v in row) for row in data["action_table"])
+        for name, kind in _METADATA_TYPES.items():
+            value = data[name]
+            if not isinstance(value, kind) or (isinstance(value, bool) and kind is not bool):
+                raise CheckpointMismatch(f"{source}: metadata field {name} should be {_type_name(kind)}, "
+                                         f"found {type(value).__name__} {value!r:.40}")
+        rows = data["action_table"]
+        if not all(isinstance(row, (list, tuple)) and len(row) == 2 and all(_is_number(v) for v in row) for row in rows):
+            raise CheckpointMismatch(f"{source}: metadata field action_table should be a list of number pairs")
+        table = tuple(tuple(float(v) for v in row) for row in rows)
         return cls(**{**data, "action_table": table})
+
+
+_METADATA_TYPES = {"format_version": int, "layout_version": str, "action_space": str, "action_table": (list, tuple),
+                   "arena": str, "n_pursuers": int, "recipe": str, "episodes": int,
+                   "success_rate": (int, float, type(None)), "package_version": str, "created": str}
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _type_name(kind) -> str:
+    names = {int: "an integer", str: "a string", (list, tuple): "a list", (int, float, type(None)): "a number or null"}
+    return names[kind]
 
 
 class CheckpointMismatch(ValueError):
@@ -333,9 +356,16 @@ def save_checkpoint(path: str | os.PathLike, network: QNetwork, metadata: Policy
 
 def _read(path: str | os.PathLike) -> dict[str, Any]:
     try:
+        check_regular_file(path)
+    except UserFileError as error:
+        raise CheckpointMismatch(f"{path}: not a readable checkpoint ({error.reason})") from None
+    try:
         data = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # what is not a checkpoint fails in many ways: IndexError for text, OSError for a folder
-        raise CheckpointMismatch(f"{path}: not a readable checkpoint ({type(e).__name__}: {e})") from e
+    except pickle.UnpicklingError:  # torch's own explanation of weights_only runs to six lines
+        raise CheckpointMismatch(f"{path}: not a readable checkpoint (not a torch file of tensors and plain data)") from None
+    except Exception as e:  # what is not a checkpoint fails in many ways: IndexError for text, a truncated zip
+        first = (str(e).strip().splitlines() or [""])[0][:120]
+        raise CheckpointMismatch(f"{path}: not a readable checkpoint ({type(e).__name__}{': ' + first if first else ''})") from None
     if not isinstance(data, dict) or data.keys() != {"metadata", "network"}:
         raise CheckpointMismatch(f"{path}: not a dacoop checkpoint (expected keys metadata, network)")
     return data
@@ -350,7 +380,7 @@ def check_fits(metadata: PolicyMetadata, source: str, expect: str | None = None)
     """Raise CheckpointMismatch unless metadata fits this code (and action space `expect`)."""
     if metadata.format_version != FORMAT_VERSION:
         raise CheckpointMismatch(
-            f"{source}: checkpoint format is {metadata.format_version}, this code reads {FORMAT_VERSION}"
+            f"{source}: checkpoint format is {metadata.format_version!r}, this code reads {FORMAT_VERSION!r}"
         )
     if metadata.layout_version != LAYOUT_VERSION:
         raise CheckpointMismatch(
@@ -437,5 +467,8 @@ def load_policy(path: str | os.PathLike, expect: str | None = None, backend: str
         network.load_state_dict(data["network"])
     except RuntimeError as e:
         raise CheckpointMismatch(f"{path}: weights do not fit the network: {e}") from e
+    bad = [name for name, tensor in network.state_dict().items() if not torch.isfinite(tensor).all()]
+    if bad:
+        raise CheckpointMismatch(f"{path}: weights are not all finite numbers (NaN or infinite in {', '.join(bad)})")
     network.eval()
     return Policy(network, metadata, backend)

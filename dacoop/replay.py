@@ -21,12 +21,12 @@ two levels down), so no Python loop runs over transitions.
 from __future__ import annotations
 
 import os
-import tempfile
-from contextlib import contextmanager
-from pathlib import Path
-from typing import IO, Iterator, NamedTuple
+import zipfile
+from typing import NamedTuple
 
 import numpy as np
+
+from dacoop.files import atomic_file, check_regular_file
 
 BRANCHING = 32
 """Children per sum-tree node."""
@@ -49,24 +49,6 @@ class Batch(NamedTuple):
     """(B, D) float32"""
     dones: np.ndarray
     """(B,) float32, 1.0 for a capture only (a time-out is not terminal)"""
-
-
-@contextmanager
-def atomic_file(path: str | os.PathLike) -> Iterator[IO[bytes]]:
-    """A binary file that replaces `path` only once fully written, so a killed run leaves
-    either the old file or the new one, never half of one. Missing folders are made."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            yield f
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 class SumTree:
@@ -259,26 +241,31 @@ class PrioritizedReplay:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> PrioritizedReplay:
-        """A replay as save() left it: same contents, priorities and ring position."""
-        with np.load(path) as data:
-            if int(data["format"]) != REPLAY_FORMAT:
-                raise ValueError(f"{path}: replay format {int(data['format'])}, this code reads {REPLAY_FORMAT}")
-            obs = data["obs"]
-            replay = cls(
-                obs_size=obs.shape[1],
-                capacity=int(data["capacity"]),
-                alpha=float(data["alpha"]),
-                priority_offset=float(data["priority_offset"]),
-            )
-            n = len(obs)
-            replay.obs[:n] = obs
-            replay.next_obs[:n] = data["next_obs"]
-            replay.actions[:n] = data["actions"]
-            replay.rewards[:n] = data["rewards"]
-            replay.dones[:n] = data["dones"]
-            replay.tree.leaves[:n] = data["priorities"]
-            replay.tree.rebuild()
-            replay.max_priority = float(data["max_priority"])
-            replay.position = int(data["position"])
-            replay.size = n
+        """A replay as save() left it: same contents, priorities and ring position.
+        A file that is not one (truncated, another format) gives a ValueError naming it."""
+        check_regular_file(path)
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                if int(data["format"]) != REPLAY_FORMAT:
+                    raise ValueError(f"replay format {int(data['format'])}, this code reads {REPLAY_FORMAT}")
+                obs = data["obs"]
+                replay = cls(
+                    obs_size=obs.shape[1],
+                    capacity=int(data["capacity"]),
+                    alpha=float(data["alpha"]),
+                    priority_offset=float(data["priority_offset"]),
+                )
+                n = len(obs)
+                replay.obs[:n] = obs
+                replay.next_obs[:n] = data["next_obs"]
+                replay.actions[:n] = data["actions"]
+                replay.rewards[:n] = data["rewards"]
+                replay.dones[:n] = data["dones"]
+                replay.tree.leaves[:n] = data["priorities"]
+                replay.tree.rebuild()
+                replay.max_priority = float(data["max_priority"])
+                replay.position = int(data["position"])
+                replay.size = n
+        except (OSError, EOFError, KeyError, IndexError, TypeError, ValueError, zipfile.BadZipFile) as error:
+            raise ValueError(f"{path}: not a whole replay file ({type(error).__name__}: {error})") from None
         return replay

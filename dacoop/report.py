@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dacoop.files import read_user_text
+
 
 # Spec section 8 (the paper's numbers).
 PAPER_CURVE = {"DACOOP": [16, 35, 75, 87, 89, 92, 94], "D3QN": [8, 17, 47, 78, 88, 93, 93]}
@@ -40,7 +42,7 @@ def load_evals(folder: Path) -> dict[tuple[str, str, int], dict]:
     """(label, arena, pursuers) -> summary, from every JSON file in folder."""
     out = {}
     for path in sorted(folder.glob("*.json")):
-        data = json.loads(path.read_text())
+        data = json.loads(read_user_text(path))
         if "success" not in data:
             continue
         out[(path.stem.split("-")[0], data["arena"], data["n_pursuers"])] = data
@@ -163,7 +165,7 @@ def arena_map(arena, points: dict[str, np.ndarray], title: str, out: Path) -> No
 
 def ablation_section(path: Path, figure: Path) -> list[str]:
     """A table and a bar chart of scripts/ablate_fast.py's variants."""
-    variants = json.loads(path.read_text())
+    variants = json.loads(read_user_text(path))
     bars(list(variants), {
         "training episodes, second half": [100 * v["train_success_second_half"] for v in variants.values()],
         "last checkpoint, greedy": [100 * (v["last_checkpoint_success"] or 0.0) for v in variants.values()],

@@ -52,7 +52,8 @@ from dacoop.learner import D3QNLearner
 from dacoop.policy import (
     Policy, PolicyController, PolicyMetadata, epsilon_greedy, load_policy, save_checkpoint,
 )
-from dacoop.replay import PrioritizedReplay, atomic_file
+from dacoop.files import MAX_FILE_BYTES, UserFileError, atomic_file, check_regular_file, inside, read_user_text
+from dacoop.replay import PrioritizedReplay
 from dacoop.shield import ShieldParams, shield_actions
 
 
@@ -252,11 +253,23 @@ class _State:
                 "best_success": self.best_success, "wall_s": self.wall_s, "prior_episodes": self.prior_episodes}
 
     def load(self, data: dict) -> None:
-        self.episodes, self.env_steps = data["episodes"], data["env_steps"]
-        self.rng.bit_generator.state = data["rng"]
+        """The counters of to_dict(); a missing field or one of the wrong type is a ValueError naming it."""
+        def field(name: str, kind, default=None):
+            value = data.get(name, default)
+            if not isinstance(value, kind) or isinstance(value, bool):
+                expected = "a number" if isinstance(kind, tuple) else kind.__name__
+                raise ValueError(f"{name} should be {expected}, found {type(value).__name__} {value!r:.40}")
+            return value
+
+        self.episodes, self.env_steps = field("episodes", int), field("env_steps", int)
+        self.rng.bit_generator.state = field("rng", dict)
+        self.reward_std = RunningStd()
+        if set(field("reward_std", dict)) != set(vars(self.reward_std)):
+            raise ValueError(f"reward_std should hold {sorted(vars(self.reward_std))}, found {sorted(data['reward_std'])}")
         vars(self.reward_std).update(data["reward_std"])
-        self.update_credit, self.best_success, self.wall_s = data["update_credit"], data["best_success"], data["wall_s"]
-        self.prior_episodes = data.get("prior_episodes", 0)  # (absent from states saved before it)
+        self.update_credit = float(field("update_credit", (int, float)))
+        self.best_success, self.wall_s = float(field("best_success", (int, float))), float(field("wall_s", (int, float)))
+        self.prior_episodes = field("prior_episodes", int, 0)  # (absent from states saved before it)
 
 
 def _state_files(episodes: int | None, widths: list[int]) -> dict:
@@ -289,11 +302,47 @@ def _save_state(run: Path, state: _State, learner: D3QNLearner, replays: dict[in
 def saved_state(run: str | Path, widths: list[int] | None = None) -> tuple[dict, Path, dict[int, Path]]:
     """A run's resume state: its counters (loop.json), its learner file and its replay files
     by observation width (widths: the run's, needed only for a state saved before states
-    named their files)."""
+    named their files). The files loop.json names must lie in the state folder: a run folder
+    from elsewhere must not make a resume read any other file on disk."""
     folder = Path(run) / "state"
-    loop = json.loads((folder / "loop.json").read_text())
-    files = loop.get("files") or _state_files(None, widths or [])
-    return loop, folder / files["learner"], {int(w): folder / name for w, name in files["replays"].items()}
+    path = folder / "loop.json"
+    try:
+        loop = json.loads(read_user_text(path))
+        files = loop.get("files") or _state_files(None, widths or [])
+        named = [("learner", files["learner"])] + [(f"replays.{w}", name) for w, name in files["replays"].items()]
+        replays = {int(w): name for w, name in files["replays"].items()}
+    except UserFileError:
+        raise
+    except (ValueError, TypeError, KeyError, AttributeError) as error:
+        raise ValueError(f"{path}: not a resume state ({type(error).__name__}: {error})") from None
+    for field, name in named:
+        try:
+            inside(folder, name)
+        except (TypeError, ValueError):
+            raise ValueError(f"{path}: files.{field} is {name!r}, not a file inside {folder}") from None
+    return loop, inside(folder, files["learner"]), {w: inside(folder, name) for w, name in replays.items()}
+
+
+def _load_state(run: Path, widths: list[int], state: _State, learner: D3QNLearner) -> dict[int, PrioritizedReplay]:
+    """Everything a resume reads, checked before anything is written: the counters into
+    state, the weights and Adam's moments into learner; returns the replays. Each failure
+    names its file. The learner file is read as tensors and plain containers only
+    (weights_only), so a crafted file cannot run code."""
+    loop, learner_file, replay_files = saved_state(run, widths)
+    try:
+        state.load(loop)
+    except (ValueError, TypeError, KeyError) as error:
+        raise ValueError(f"{run / 'state' / 'loop.json'}: not a resume state ({type(error).__name__}: {error})") from None
+    if sorted(replay_files) != widths:
+        raise ValueError(f"{run / 'state' / 'loop.json'}: replays for observation widths {sorted(replay_files)}, "
+                         f"the run's teams have {widths}")
+    check_regular_file(learner_file)
+    try:
+        learner.load_state_dict(torch.load(learner_file, map_location="cpu", weights_only=True))
+    except Exception as error:  # pickle's refusal, a truncated zip, a wrong layout: all "not a learner state"
+        reason = str(error).splitlines()[0] if str(error) else type(error).__name__
+        raise ValueError(f"{learner_file}: not a learner state ({type(error).__name__}: {reason})") from None
+    return {w: PrioritizedReplay.load(file) for w, file in replay_files.items()}
 
 
 def train(config: TrainConfig, resume: bool = False, progress: bool = True, view=None,
@@ -329,8 +378,6 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
     if resume:
         saved = load_config(run)
         changes = _extension(run, saved, config)
-        if changes or saved.out != config.out:
-            (run / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
     else:
         if run.exists() and not run.is_dir():
             raise ValueError(f"{run}: exists and is not a folder; give --out a folder to create")
@@ -348,10 +395,13 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
     if init:
         state.prior_episodes = init.metadata.episodes
     if resuming:
-        loop, learner_file, replay_files = saved_state(run, widths)
-        state.load(loop)
-        learner.load_state_dict(torch.load(learner_file, weights_only=False))
-        replays = {w: PrioritizedReplay.load(file) for w, file in replay_files.items()}
+        replays = _load_state(run, widths, state, learner)
+        if recipe.episodes < state.episodes:
+            raise ValueError(f"{run}: --episodes {recipe.episodes} is fewer than the {state.episodes} "
+                             f"episodes the run has already played")
+    # Only now, with all of the saved state read and checked, is the run folder touched.
+    if resume and (changes or saved.out != config.out):
+        (run / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
     policy = Policy(learner.online, _metadata(config, state, None))
     nstep = NStep(recipe.n_step, recipe.gamma)
     metrics = _Metrics(run, state.episodes)
@@ -484,8 +534,10 @@ def load_config(run: str | Path) -> TrainConfig:
     if not path.is_file():
         raise ValueError(f"{run}: not a run folder (it has no config.json)")
     try:
-        return TrainConfig.from_dict(json.loads(path.read_text()))
-    except (ValueError, TypeError, KeyError) as e:  # broken JSON, missing or unknown fields
+        return TrainConfig.from_dict(json.loads(read_user_text(path)))
+    except UserFileError:
+        raise
+    except (ValueError, TypeError, KeyError, AttributeError) as e:  # broken JSON, missing or unknown fields
         raise ValueError(f"{path}: not a run configuration ({type(e).__name__}: {e})") from None
 
 
@@ -549,10 +601,14 @@ def _plot_progress(run: Path, config: TrainConfig) -> None:
         warnings.warn(f"{run / 'progress.png'}: not drawn ({type(error).__name__}: {error})", stacklevel=2)
 
 
+METRICS_MAX_BYTES = 64 * MAX_FILE_BYTES
+"""A run's metrics.jsonl grows by about 200 bytes an episode: 1 GB is about five million episodes."""
+
+
 def read_metrics(run: str | Path) -> list[dict]:
     """The entries of a run's metrics.jsonl; a run being written (or killed) may end in half a
     line, which is left out."""
-    lines = (Path(run) / "metrics.jsonl").read_text().splitlines(keepends=True)
+    lines = read_user_text(Path(run) / "metrics.jsonl", max_bytes=METRICS_MAX_BYTES).splitlines(keepends=True)
     return [json.loads(line) for line in lines if line.endswith("\n")]
 
 

@@ -10,7 +10,7 @@ import pytest
 PACKAGE = Path(__file__).resolve().parent.parent / "dacoop"
 # Lower number = lower layer. A module may import only modules of its own layer or below.
 LAYERS = {
-    "dacoop.params": 0, "dacoop.geometry": 0,
+    "dacoop.params": 0, "dacoop.geometry": 0, "dacoop.files": 0,
     "dacoop.arena": 1,
     "dacoop.forces": 2, "dacoop.evader": 2, "dacoop.physics": 2, "dacoop.observation": 2, "dacoop.rewards": 2,
     "dacoop.shield": 2, "dacoop.endgame": 2,

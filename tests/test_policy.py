@@ -291,7 +291,7 @@ def test_not_a_checkpoint_is_refused(tmp_path):
     text.write_text("root:x:0:0:root:/root:/bin/bash\n")
     with pytest.raises(CheckpointMismatch, match="notes.txt: not a readable checkpoint"):
         load_policy(text)
-    with pytest.raises(CheckpointMismatch, match="not a readable checkpoint .IsADirectoryError"):
+    with pytest.raises(CheckpointMismatch, match=r"not a readable checkpoint \(cannot read: is a folder"):
         load_policy(tmp_path)
     other = tmp_path / "other.pt"
     torch.save({"state_dict": {}}, other)

@@ -274,7 +274,7 @@ def test_init_starts_both_networks_from_the_policy(tmp_path):
     run = train(dataclasses.replace(_config(tmp_path / "run"), recipe=recipe, init="default"),
                 progress=False, compile=False)
     shipped = load_policy("default").network.state_dict()
-    learner = torch.load(saved_state(run)[1], weights_only=False)
+    learner = torch.load(saved_state(run)[1], weights_only=True)
     for weights in (_weights(run / "last.pt"), learner["online"], learner["target"]):
         assert all(torch.equal(weights[k], shipped[k]) for k in shipped)
     # Its checkpoints count the shipped policy's episodes as well as its own.

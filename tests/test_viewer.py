@@ -515,3 +515,80 @@ def test_the_endgame_checkbox_plans_through_the_shield_and_says_who_follows_the_
         wait_until(lambda: viewer.kind == "apf" and not viewer.gui_endgame.visible, what="the APF controller")
     finally:
         viewer.close()
+
+
+# -- what a browser may open and write on the server (the viewer may serve beyond loopback) ----
+
+
+def _refusal(viewer, source: str) -> str:
+    with pytest.raises(ValueError) as error:
+        viewer._cmd_arena(source)
+    return str(error.value).replace(repr(source), "SOURCE")
+
+
+def test_the_arena_box_opens_only_shipped_arenas_and_allowed_folders(viewer, tmp_path):
+    secret = tmp_path / "elsewhere" / "credentials.json"
+    secret.parent.mkdir()
+    secret.write_text('{"aws_secret_access_key": "AKIA-not-for-you"}')
+    link = tmp_path / "rec" / "link.json"  # a link inside no allowed folder, to /dev/zero
+    link.parent.mkdir(exist_ok=True)
+    link.symlink_to("/dev/zero")
+    refusals = {source: _refusal(viewer, source)
+                for source in ("/etc/passwd", "/dev/zero", str(secret), str(tmp_path / "missing.json"), str(link),
+                               str(REPO / "arenas" / ".." / "pyproject.toml"))}
+    # One neutral message for all: nothing about whether the file exists or what it holds.
+    assert len(set(refusals.values())) == 1, refusals
+    message = next(iter(refusals.values()))
+    assert "not an arena this viewer may open" in message and "aws" not in message
+    assert viewer.env.arena.name == "training"
+    viewer._cmd_arena("validation")  # a shipped name
+    assert viewer.env.arena.name == "validation"
+    viewer._cmd_arena(str(REPO / "arenas" / "gap-left.json"))  # a file in the shipped arenas' folder
+    assert viewer.env.arena.name == "gap-left"
+
+
+def test_allow_dir_and_the_started_arenas_folder_may_be_opened(tmp_path):
+    mine, other = tmp_path / "mine", tmp_path / "other"
+    mine.mkdir(), other.mkdir()
+    for folder, name in ((mine, "lab"), (other, "lab2")):
+        data = json.loads((REPO / "arenas" / "training.json").read_text())
+        data["name"] = name
+        (folder / f"{name}.json").write_text(json.dumps(data))
+    viewer = Viewer(ViewerConfig(arena=str(mine / "lab.json"), port=0, controller="apf", allow_dirs=(str(other),)))
+    try:
+        viewer._cmd_arena(str(other / "lab2.json"))
+        assert viewer.env.arena.name == "lab2"
+        viewer._cmd_arena(str(mine / "lab.json"))
+        assert viewer.env.arena.name == "lab"
+        with pytest.raises(ValueError, match="not an arena this viewer may open"):
+            viewer._cmd_arena(str(tmp_path / "lab3.json"))
+    finally:
+        viewer.close()
+
+
+def test_a_recording_of_an_arena_named_with_dots_and_slashes_stays_in_its_folder(tmp_path):
+    data = json.loads((REPO / "arenas" / "training.json").read_text())
+    data["name"] = "../../../../tmp/x/escaped"
+    path = tmp_path / "arenas" / "evil.json"
+    path.parent.mkdir()
+    path.write_text(json.dumps(data))
+    viewer = Viewer(ViewerConfig(arena=str(path), port=0, controller="apf", record_dir=str(tmp_path / "rec"),
+                                 end_pause_s=0.0)).start()
+    try:
+        viewer.commands.put(("pause",))
+        viewer.commands.put(("save", None))
+        wait_until(lambda: len(viewer.saved) == 2, what="the saved files")
+    finally:
+        viewer.close()
+    for saved in viewer.saved:
+        assert saved.resolve().parent == (tmp_path / "rec").resolve()
+        assert saved.name.startswith("tmp_x_escaped-seed0-")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["arenas", "rec"]
+
+
+def test_serving_beyond_loopback_warns_on_the_console():
+    from dacoop.viewer.live import exposure_warning
+
+    assert exposure_warning("127.0.0.1") is None and exposure_warning("localhost") is None
+    warning = exposure_warning("0.0.0.0")
+    assert "beyond this machine" in warning and "load the arenas this viewer allows" in warning

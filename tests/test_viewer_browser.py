@@ -269,6 +269,20 @@ def test_fixed_arena_file_reloads_at_the_next_episode(page, viewer, arena_file):
     assert "arena file error" not in viewer._panel_text()
 
 
+def test_the_arena_box_refuses_a_server_file_outside_the_allowed_folders(page, viewer):
+    # viser's label is not tied to its input: find the input in the label's row.
+    row = page.locator(".mantine-Flex-root", has=page.locator("label", has_text="Arena file"))
+    box = row.locator("input").last
+    box.fill("/etc/passwd")
+    box.press("Tab")  # the value reaches the server when the box loses focus
+    click_button(page, "Load arena file")
+    note = notification(page, "Cannot do that")
+    note.wait_for(timeout=10_000)
+    text = note.inner_text()
+    assert "'/etc/passwd' is not an arena this viewer may open" in text and "root" not in text
+    assert viewer.env.arena.name == "training"
+
+
 def _open(browser_page, url: str):
     other = browser_page.context.browser.new_page(viewport={"width": WIDTH, "height": HEIGHT})
     other.goto(url)

@@ -22,6 +22,7 @@ from pathlib import Path
 
 from dacoop import arguments
 from dacoop.controllers import add_controller_arguments, spec_from_args
+from dacoop.files import read_user_text
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 A3_M = (0.297, 0.420)
@@ -252,7 +253,7 @@ def run_calibrate(args) -> int:
         print(json.dumps(calibration.to_dict()))
         return 0
     path = lab_file(args.lab)
-    data = json.loads(path.read_text(encoding="utf-8"))
+    data = json.loads(read_user_text(path))
     data["cameras"][names.index(name)]["intrinsics"] = calibration.to_dict()
     text = json.dumps(data, indent=2) + "\n"
     parse_lab(text, str(path), path.parent)  # never write a file that no longer loads

@@ -27,6 +27,7 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, PrivateAttr, 
 
 from dacoop.arena import (MAX_COORDINATE_M, ROBOT_RADIUS_M, Arena, ArenaError, GeometryProblems, ShippedFiles,
                           load_arena, validation_problems)
+from dacoop.files import UserFileError, read_user_file
 
 if TYPE_CHECKING:
     from dacoop.robots.tracking import CameraModel, ReferenceTag, RobotTag
@@ -46,6 +47,7 @@ Metres = Annotated[float, Field(allow_inf_nan=False, ge=-MAX_COORDINATE_M, le=MA
 Point2 = Annotated[tuple[Metres, Metres], Field(description="[x, y] in metres")]
 Point3 = Annotated[tuple[Metres, Metres, Metres], Field(description="[x, y, z] in metres")]
 Positive = Annotated[float, Field(allow_inf_nan=False, gt=0.0)]
+Finite = Annotated[float, Field(allow_inf_nan=False)]
 TagId = Annotated[int, Field(ge=0, lt=TAG_IDS, description="AprilTag 36h11 id, 0..586")]
 Name = Annotated[str, Field(min_length=1)]
 
@@ -76,10 +78,10 @@ def _camera_matrix(K: tuple[tuple[float, float, float], ...]) -> tuple[tuple[flo
 class Intrinsics(_Data):
     """A camera's calibration: what `dacoop calibrate` writes (Calibration.to_dict())."""
 
-    K: Annotated[tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]],
+    K: Annotated[tuple[tuple[Finite, Finite, Finite], tuple[Finite, Finite, Finite], tuple[Finite, Finite, Finite]],
                  AfterValidator(_camera_matrix),
                  Field(description="camera matrix [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] in pixels")]
-    dist: Annotated[tuple[float, ...], AfterValidator(_distortion),
+    dist: Annotated[tuple[Finite, ...], AfterValidator(_distortion),
                     Field(description="OpenCV distortion (k1, k2, p1, p2[, k3, ...])")]
     width: int = Field(gt=0, description="image width in pixels the calibration is for")
     height: int = Field(gt=0)
@@ -380,11 +382,9 @@ def load_lab(source: str | os.PathLike) -> Lab:
     """A lab by shipped name or path, validated, with its arena loaded; raises LabError."""
     path = lab_file(source)
     try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise LabError(str(path), [("", "no such file")]) from None
-    except (OSError, ValueError) as error:
-        raise LabError(str(path), [("", f"cannot read: {getattr(error, 'strerror', None) or error}")]) from None
+        data = read_user_file(path)
+    except UserFileError as error:
+        raise LabError(str(path), [("", error.reason)]) from None
     lab = parse_lab(data, str(path), path.parent)
     lab._path = path
     return lab

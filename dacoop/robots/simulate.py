@@ -44,6 +44,7 @@ from typing import Callable, Mapping, Sequence, TextIO
 import numpy as np
 
 from dacoop.controllers import ControllerSpec
+from dacoop.files import read_user_text
 from dacoop.geometry import wrap_angle
 from dacoop.robots.camera import CameraError, Frame, FrameSource
 from dacoop.robots.fake_robot import FakeRobot, FakeRobotServer, Pose
@@ -80,7 +81,7 @@ def staged_lab(source: str = "simulated-lab", evader_m: Sequence[float] = CAPTUR
     names = [r.name for r in lab.pursuers()]
     if len(names) != len(pursuers_m):
         raise ValueError(f"lab {path}: {len(names)} pursuers, but {len(pursuers_m)} start positions")
-    data = json.loads(path.read_text())
+    data = json.loads(read_user_text(path))
     ex, ey = evader_m
     starts = {name: [x, y, round(math.degrees(math.atan2(ey - y, ex - x)))] for name, (x, y) in zip(names, pursuers_m)}
     evader = lab.evader_robot()

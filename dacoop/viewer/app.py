@@ -40,7 +40,7 @@ from dacoop.viewer.recording import Recording, save_episode
 from dacoop.viewer.scene import Frame
 from dacoop.viewer.settings import CONTROLLERS, SPEEDS, ViewerConfig
 from dacoop.viewer.teleop import HOTKEYS, Teleop, click_point
-from dacoop.viewer.watch import ArenaWatcher
+from dacoop.viewer.watch import ArenaWatcher, arena_file
 
 NOBODY = "nobody"
 ARENA_FILE = "(the file below)"
@@ -75,6 +75,18 @@ def _learned_controllers(config: ViewerConfig) -> tuple[dict, dict[str, str]]:
     return built, unavailable
 
 
+def _allowed_dirs(config: ViewerConfig) -> tuple[Path, ...]:
+    """The folders the browser's arena box may load .json files from: the shipped arenas',
+    the folder of the arena the viewer was started with, and config.allow_dirs."""
+    folders = [*config.allow_dirs]
+    if config.arena not in shipped_arenas():
+        folders.append(Path(config.arena).parent)
+    shipped = arena_file(shipped_arenas()[0]) if shipped_arenas() else None
+    if shipped is not None:
+        folders.append(shipped.parent)
+    return tuple(Path(folder).resolve() for folder in folders)
+
+
 class Viewer:
     """The interactive viewer: `start()` it, open `url`, `close()` it."""
 
@@ -89,6 +101,7 @@ class Viewer:
         self.controller, action_space = self._controller(kind)
         self.arena_source: str = config.arena
         arena = load_arena(config.arena)
+        self.allowed_dirs = _allowed_dirs(config)
         self.env = PursuitEnv(arena, config.n_pursuers, mode="eval", action_space=action_space)
         self.watcher = ArenaWatcher(config.arena)
         if config.speed not in SPEEDS:
@@ -510,6 +523,11 @@ class Viewer:
     def _cmd_arena(self, source: str) -> None:
         if not source:
             raise ValueError("type the path of an arena JSON file first")
+        if source not in shipped_arenas() and not self._allowed(source):
+            # The same words whatever the file is (missing, a device, a secret): a browser,
+            # possibly on another machine, learns nothing about the server's files.
+            raise ValueError(f"{source!r} is not an arena this viewer may open: name a shipped arena, or a .json "
+                             f"file in a folder the viewer was started with (--arena's folder, --allow-dir)")
         arena = load_arena(source)
         self.arena_source, self.watcher = source, ArenaWatcher(source)
         self.pending_arena, self.arena_error = None, None
@@ -519,6 +537,15 @@ class Viewer:
         else:
             self.gui_arena.value, self.gui_arena_path.value = ARENA_FILE, source
         self._start_episode()
+
+    def _allowed(self, source: str) -> bool:
+        """Whether source names a .json file in an allowed folder (links followed, so a link
+        there cannot lead elsewhere)."""
+        try:
+            path = Path(source).resolve()
+        except (OSError, ValueError, RuntimeError):  # a NUL, a loop of links
+            return False
+        return path.suffix == ".json" and any(path.is_relative_to(folder) for folder in self.allowed_dirs)
 
     def _take(self, agent) -> None:
         s = self._frames[-1].snapshot if self._frames else self.env.snapshot()

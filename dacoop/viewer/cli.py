@@ -9,6 +9,7 @@ evaluation add `--view` with `add_view_arguments(parser)` and make their LiveVie
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 from pathlib import Path
 
@@ -24,7 +25,16 @@ def _address_arguments(parser: argparse.ArgumentParser, port: int) -> None:
                         help=f"port (default {port}; a busy one moves to the next free one)")
 
 
-def _serve_until_interrupted(url: str, what: str) -> None:
+def _warn_if_exposed(host: str, who: str) -> None:
+    from dacoop.viewer.live import exposure_warning
+
+    warning = exposure_warning(host)
+    if warning:
+        print(f"{who}: {warning}", file=sys.stderr, flush=True)
+
+
+def _serve_until_interrupted(url: str, host: str, what: str) -> None:
+    _warn_if_exposed(host, f"dacoop {what}")
     print(f"dacoop {what}: open {url} in a browser (Ctrl-C stops)", flush=True)
     try:
         while True:
@@ -47,6 +57,9 @@ def add_view_parser(subparsers) -> argparse.ArgumentParser:
     view.add_argument("--speed", choices=tuple(SPEEDS), default="1x", help="simulated time per wall time")
     view.add_argument("--record", metavar="DIR", type=arguments.output_folder, default=None,
                       help="save every finished episode to DIR (a .npz for `dacoop replay` and an offline .html)")
+    view.add_argument("--allow-dir", metavar="DIR", action="append", default=[], type=arguments.existing_folder,
+                      help="a folder whose arena files the browser's Arena file box may load (repeatable; the "
+                           "shipped arenas and the folder of --arena are always allowed, nothing else is)")
     _address_arguments(view, 8080)
     view.set_defaults(run=run_view)
     return view
@@ -59,14 +72,15 @@ def run_view(args: argparse.Namespace) -> int:
     config = ViewerConfig(arena=args.arena, n_pursuers=args.pursuers, controller=args.controller, eta=apf.eta,
                           lam=apf.lam, policy=args.policy, d3qn_policy=args.d3qn_policy, shield=args.shield,
                           endgame=args.endgame, seed=args.seed,
-                          speed=args.speed, record_dir=args.record, host=args.host, port=args.port)
+                          speed=args.speed, record_dir=args.record, allow_dirs=tuple(args.allow_dir),
+                          host=args.host, port=args.port)
     viewer = Viewer(config)
     for kind, reason in viewer.unavailable.items():
         print(f"dacoop view: {CONTROLLERS[kind]} unavailable: {reason}")
     print(f"dacoop view: {viewer.controller.name} on {viewer.env.arena.name}, {viewer.env.n} pursuers")
     viewer.start()
     try:
-        _serve_until_interrupted(viewer.url, "view")
+        _serve_until_interrupted(viewer.url, args.host, "view")
     finally:
         viewer.close()
     return 0
@@ -95,7 +109,7 @@ def run_replay(args: argparse.Namespace) -> int:
         return 0
     playback = Playback(recording, args.host, args.port).start()
     try:
-        _serve_until_interrupted(playback.url, "replay")
+        _serve_until_interrupted(playback.url, args.host, "replay")
     finally:
         playback.close()
     return 0
@@ -116,5 +130,6 @@ def live_view_from_args(args: argparse.Namespace):
     from dacoop.viewer.live import LiveView
 
     view = LiveView(args.view_host, args.view_port)
+    _warn_if_exposed(args.view_host, "dacoop")
     print(f"dacoop: live view at {view.url}", flush=True)
     return view

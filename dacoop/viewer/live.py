@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import ipaddress
 import math
 import queue
 import socket
@@ -87,10 +88,32 @@ def stop_server(server: viser.ViserServer) -> None:
         server.stop()
 
 
+def is_loopback(host: str) -> bool:
+    """Whether host is an address of this machine only (127.0.0.0/8, ::1, or a name for one)."""
+    try:
+        return all(ipaddress.ip_address(info[4][0]).is_loopback for info in socket.getaddrinfo(host, 0))
+    except (OSError, ValueError):
+        return False
+
+
 def server_url(server: viser.ViserServer) -> str:
+    """The address to open. Served on every interface (0.0.0.0), it is this machine's network
+    address, the one another machine would use; on loopback, the loopback address."""
     host = server.get_host()
-    shown = "127.0.0.1" if host in ("0.0.0.0", "") else host
-    return f"http://{shown}:{server.get_port()}"
+    if host in ("0.0.0.0", "::", ""):
+        try:
+            host = socket.gethostbyname(socket.gethostname())
+        except OSError:
+            host = "127.0.0.1"
+    return f"http://{host}:{server.get_port()}"
+
+
+def exposure_warning(host: str) -> str | None:
+    """What a server beyond loopback exposes, for the console; None on loopback."""
+    if is_loopback(host):
+        return None
+    return (f"warning: serving on {host}, beyond this machine: anyone who can reach it can watch, change the "
+            f"controller, take over agents, save recordings and load the arenas this viewer allows")
 
 
 def set_top_down(camera: viser.CameraHandle | viser.InitialCameraConfig, arena) -> None:

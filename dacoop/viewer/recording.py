@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import os
+import zipfile
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 
@@ -23,6 +24,7 @@ import numpy as np
 
 from dacoop.arena import Arena, parse_arena
 from dacoop.env import Snapshot
+from dacoop.files import UserFileError, check_regular_file, safe_file_name
 from dacoop.params import N_ACTIONS
 from dacoop.viewer.live import make_server, set_top_down, stop_server
 from dacoop.viewer.scene import Frame, SceneView
@@ -90,9 +92,12 @@ def save_recording(path: str | os.PathLike, recording: Recording) -> Path:
 def load_recording(path: str | os.PathLike) -> Recording:
     """Read a recording made by save_recording; RecordingError says what is wrong with a bad file."""
     try:
+        check_regular_file(path)
         with np.load(path, allow_pickle=False) as data:
             arrays = {name: data[name] for name in data.files}
-    except (OSError, ValueError) as error:
+    except UserFileError as error:
+        raise RecordingError(str(error)) from None
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:
         raise RecordingError(f"{path}: not a recording file ({error})") from None
     try:
         meta = json.loads(str(arrays.pop("meta")))
@@ -143,8 +148,11 @@ def recording_html(recording: Recording) -> str:
 
 
 def save_episode(directory: str | os.PathLike, stem: str, recording: Recording, html: bool = True) -> list[Path]:
-    """Write DIR/STEM.npz (for `dacoop replay`) and DIR/STEM.html (offline page); returns the paths."""
+    """Write DIR/STEM.npz (for `dacoop replay`) and DIR/STEM.html (offline page); returns the paths.
+    STEM is made a safe file name first (it holds the arena's name, which a file sets), so
+    nothing is written outside DIR."""
     directory = Path(directory)
+    stem = safe_file_name(stem, "episode")
     paths = [save_recording(directory / f"{stem}.npz", recording)]
     if html:
         page = directory / f"{stem}.html"

@@ -42,6 +42,9 @@ class ViewerConfig:
     speed: str = "1x"
     record_dir: str | None = None
     """Save every finished episode here (recording file and HTML page)."""
+    allow_dirs: tuple[str, ...] = ()
+    """Folders whose arena files the browser's "Arena file" box may load, beside the shipped
+    arenas' folder and the folder of `arena` when that is a file."""
     host: str = "127.0.0.1"
     port: int = 8080
     end_pause_s: float = 1.5
