@@ -15,6 +15,7 @@ from dacoop import PursuitEnv
 from dacoop.arena import load_arena
 from dacoop.evader import evader_step
 from dacoop.forces import decide
+from dacoop.obstacle_points import arena_index
 from dacoop.params import N_ACTIONS, action_parameters
 
 
@@ -56,21 +57,30 @@ def main() -> None:
     n = env.n
     phys = env.physics
     positions = phys.positions.copy()
-    evader_point = phys.nearest_obstacles(positions[n:])[0][0]
-    zs, hs, zo = env._zs, env._hs, env._zo
+    samples = arena_index(env.arena)
+    (ex, ey), evader_m = positions[n].tolist(), samples.nearest(*positions[n].tolist())[2]
+    evader_points = samples.k_nearest(ex, ey)
+    snap = env.snapshot()
+    zs = [complex(*p) for p in snap.pursuer_positions] + [complex(*snap.evader_position)]
+    hs = [complex(*h) for h in snap.pursuer_headings]
+    zo = [complex(*p) for p in snap.nearest_obstacle_points]
     etas, lams = action_parameters(actions[0])
     etas, lams = etas.tolist(), lams.tolist()
     velocities = np.zeros((n + 1, 2))
+    pursuer_xy = positions[:n].tolist()
     parts = {
         "physics step (pymunk)": lambda: phys.step(velocities, 0.1),
-        f"nearest obstacles ({n + 1} queries)": lambda: phys.nearest_obstacles(positions),
-        "sensing (queries, distances)": env._sense,
+        f"exact nearest points ({n + 1} pymunk queries, shield only)": lambda: phys.nearest_obstacles(positions),
+        f"nearest sample points ({n} pursuers)": lambda: [samples.nearest(x, y) for x, y in pursuer_xy],
+        "the evader's 10 nearest sample points": lambda: samples.k_nearest(ex, ey),
         "potential field + wall following": lambda: decide(zs[:n], hs, zs[n], zo, etas, lams, env.apf),
-        "evader policy": lambda: evader_step(
-            positions[n], env.evader_state, positions[:n], evader_point, env.evader_params, env.rng),
-        "observation": env._observe,
+        "evader policy, 10-point average": lambda: evader_step(
+            positions[n], env.evader_state, positions[:n], evader_points, env.evader_params, env.rng),
+        "evader policy, nearest point only": lambda: evader_step(
+            positions[n], env.evader_state, positions[:n], evader_points[:1], env.evader_params, env.rng),
         "snapshot (on demand only)": env.snapshot,
     }
+    print(f"  (the evader is {evader_m:.2f} m from its nearest sample)")
     for name, fn in parts.items():
         print(f"  {name:<36} {per_call_us(fn, 5000):7.1f} us")
     # Every environment loads its arena once; the reachability check is most of that.

@@ -42,6 +42,12 @@ replaces the named pursuers' headings from their actions (at full speed) and is 
 control: the safety shield (``dacoop.shield``) uses it, with ``lookahead()`` and
 ``obstacle_clearance()``. Overrides win over corrections.
 
+**Obstacle points**: what the robots sense of walls and obstacles is the release's sampled
+boundary (``dacoop.obstacle_points``; spec section 1): a pursuer's nearest obstacle point (for
+F_r, wall following and the observation) is its nearest sample point, and the evader's
+repulsion is averaged over its 10 nearest. The walls themselves stay solid (``dacoop.physics``):
+contacts, collisions and ``obstacle_clearance()`` use the exact geometry.
+
 Every step's details (forces, wall following, evader mode, ...) are in ``snapshot()``.
 """
 
@@ -58,6 +64,7 @@ from dacoop.arena import Arena, load_arena
 from dacoop.evader import EvaderState, evader_step
 from dacoop.forces import Decision, as_result, decide, per_pursuer
 from dacoop.geometry import as_complex, as_planar, normalize
+from dacoop.obstacle_points import arena_index
 from dacoop.observation import observation_size, observe_complex
 from dacoop.params import (
     ACTION_TABLE,
@@ -158,8 +165,10 @@ class PursuitEnv:
         self.world, self.apf, self.evader_params, self.reward_params = world, apf, evader, reward
         self._approach_gain = reward.approach_gain_per_m if action_space == "heading" else 0.0
         # The backend moves the robots: the pymunk arena by default, or anything with the same
-        # interface (positions, reset, place, step, nearest_obstacles), e.g. tracked real robots.
+        # interface (positions, reset, place, step, and nearest_obstacles for obstacle_clearance),
+        # e.g. tracked real robots.
         self.physics = backend if backend is not None else Physics(self.arena, self.n, world.robot_radius_m, substeps)
+        self._samples = arena_index(self.arena)
         self.observation_size = observation_size(self.n)
         self._rng = np.random.default_rng()
         self._full_speed = [world.pursuer_speed_mps] * self.n
@@ -307,7 +316,7 @@ class PursuitEnv:
             self._evader_mode, self._evader_force = "stopped", (0.0, 0.0)
             return [0.0, 0.0]
         velocity, self.evader_state, decision = evader_step(
-            positions[self.n], self.evader_state, positions[: self.n], self._evader_point, self.evader_params, self._rng
+            positions[self.n], self.evader_state, positions[: self.n], self._evader_points, self.evader_params, self._rng
         )
         self._evader_mode, self._evader_force = decision.mode, decision.force
         return velocity.tolist()
@@ -358,10 +367,16 @@ class PursuitEnv:
         """Nearest real obstacle points, and distances to the evader and between pursuers."""
         positions = self.physics.positions
         n = self.n
-        points, distances = self.physics.nearest_obstacles(positions)
-        self._evader_point = points[n]
-        self._zo = as_complex(points).tolist()[:n]
-        self._obstacle_distance = distances.tolist()[:n]
+        # The release's obstacle points (spec section 1): each pursuer's nearest sample, and
+        # the evader's 10 nearest (only its nearest when that is beyond the influence range,
+        # where all ten repel with zero).
+        samples = self._samples
+        nearest = [samples.nearest(x, y) for x, y in positions.tolist()]
+        self._zo = [complex(px, py) for px, py, _ in nearest[:n]]
+        self._obstacle_distance = [d for _, _, d in nearest[:n]]
+        ex, ey, evader_m = nearest[n]
+        within = evader_m < self.evader_params.influence_m
+        self._evader_points = samples.k_nearest(*positions[n].tolist()) if within else [(ex, ey)]
         self._zs = zs = as_complex(positions).tolist()
         z_evader = zs[n]
         self._evader_distance = [abs(z_evader - z) for z in zs[:n]]

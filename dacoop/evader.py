@@ -5,11 +5,13 @@ Owns the evader's state record and its step function. Each step:
 1. panic ``p = (e^(1 - d_min / 2) - 1) / (e - 1)`` from the nearest pursuer (0 beyond 2 m);
 2. escape vector: zigzag while calm and clear of obstacles, otherwise flee (the normalised mean
    of ``(x_e - x_p) / |x_e - x_p|^2`` over the pursuers within 2 m);
-3. obstacle repulsion with the pursuers' law (``forces.repulsion_gain``, eta 0.01);
+3. obstacle repulsion with the pursuers' law (``forces.repulsion_gain``, eta 0.01), averaged
+   over the obstacle points given (the release's 10 nearest samples);
 4. wall following when the repulsion opposes the escape, with a side switch near a pursuer;
 5. slipping between the two closest pursuers when both are within 0.5 m and slow to react.
 
-What the caller does: it computes the nearest obstacle point (exact geometry), and it stops
+What the caller does: it finds the evader's nearest obstacle sample points (the release's 10,
+dacoop.obstacle_points; spec section 1, "Obstacle points"), and it stops
 calling ``evader_step`` (or ignores its velocity) once any pursuer has captured the evader: the
 evader then stands still. The release's extra freeze within 0.03 m of an obstacle point (a guard
 for walls without thickness) is left out: with solid walls the evader's centre stays at least a
@@ -46,6 +48,7 @@ Example, two pursuers behind the evader, far from walls::
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -142,15 +145,18 @@ def evader_step(
     position: np.ndarray,
     state: EvaderState,
     pursuers: np.ndarray,
-    obstacle_point: np.ndarray,
+    obstacle_points: Sequence[Sequence[float]],
     params: EvaderParams,
     rng: np.random.Generator,
 ) -> tuple[np.ndarray, EvaderState, EvaderDecision]:
     """One decision of the evader at position (2,) against pursuers (N, 2).
 
-    obstacle_point (2,) is the nearest obstacle point to the evader (exact geometry); rng is used
-    only for zigzag draws. Returns the velocity (2,) in m/s (magnitude params.speed_mps), the new
-    state and the decision.
+    obstacle_points (K, 2), K >= 1: the obstacle sample points nearest the evader, in any
+    order (the release's 10 nearest; spec section 6, step 3). The repulsion is the mean of
+    their K repulsion vectors, and the obstacle distance o_min is that of the nearest. A
+    caller may pass the nearest point alone when it lies beyond the influence range: the
+    mean is zero either way. rng is used only for zigzag draws. Returns the velocity (2,)
+    in m/s (magnitude params.speed_mps), the new state and the decision.
     """
     ex, ey = float(position[0]), float(position[1])
     pursuer_rows = np.asarray(pursuers, dtype=float)
@@ -161,8 +167,21 @@ def evader_step(
     nearest_m = min(distances)
     p = panic(nearest_m, params)
 
-    away_x, away_y = ex - float(obstacle_point[0]), ey - float(obstacle_point[1])
-    obstacle_m = math.hypot(away_x, away_y)
+    # 3. (computed first: o_min decides step 2) Obstacle repulsion, the pursuers' law with the
+    # evader's constants, averaged over the points.
+    rep_x = rep_y = 0.0
+    obstacle_m = math.inf
+    for ox, oy in obstacle_points:
+        away_x, away_y = ex - ox, ey - oy
+        d = math.hypot(away_x, away_y)
+        obstacle_m = min(obstacle_m, d)
+        gain = repulsion_gain(d, params.eta, params.influence_m, params.robot_radius_m)
+        rep_x += gain * away_x
+        rep_y += gain * away_y
+    if obstacle_m == math.inf:
+        raise ValueError("evader_step: give at least one obstacle point")
+    rep_x /= len(obstacle_points)
+    rep_y /= len(obstacle_points)
 
     # 2. Escape vector (unit).
     zigzag_direction, zigzag_left = state.zigzag_direction, 0
@@ -178,10 +197,6 @@ def evader_step(
                 fx -= rx / (d * d)
                 fy -= ry / (d * d)
         esc = _unit(fx, fy, state.heading)
-
-    # 3. Obstacle repulsion, the pursuers' law with the evader's constants.
-    gain = repulsion_gain(obstacle_m, params.eta, params.influence_m, params.robot_radius_m)
-    rep_x, rep_y = gain * away_x, gain * away_y
 
     # 4. Wall following when the repulsion outweighs the escape along it.
     esc_dot_rep = esc[0] * rep_x + esc[1] * rep_y

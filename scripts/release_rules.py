@@ -111,7 +111,8 @@ class ReleaseEnv(PursuitEnv):
 
     def _evader_velocity(self) -> list[float]:
         if self.evader_law and not self._any_captured:
-            if self.froze or math.dist(self.physics.positions[self.n], self._evader_point) < FREEZE_M:
+            evader = self.physics.positions[self.n]
+            if self.froze or min(math.dist(evader, p) for p in self._evader_points) < FREEZE_M:
                 self.froze = True
                 self._evader_mode, self._evader_force = "frozen", (0.0, 0.0)
                 return [0.0, 0.0]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import signal
+import sys
 
 import pytest
 
@@ -13,6 +14,15 @@ from dacoop.arena import Arena
 # would then test nothing but the shell. Give the suite Python's own Ctrl-C back.
 if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
     signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+@pytest.fixture(autouse=True)
+def _subnormal_floats_back():
+    """`train()` flushes subnormal floats to zero for speed, a setting of the whole process;
+    Hypothesis refuses to draw floats after it, so each test leaves it as it found it."""
+    yield
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_flush_denormal(False)
 
 
 def make_arena(obstacles=(), size=(3.6, 5.0), pursuer_region=((0.2, 3.4), (0.2, 0.8)),

@@ -213,13 +213,13 @@ def play(controller, env, k):
 
 
 def test_the_endgame_finishes_episodes_the_shield_alone_lets_time_out():
-    # Episodes 3 and 5 of seed 1000 with the shipped policy: through the shield alone a pursuer
+    # Episodes 153 and 191 of seed 1000 with the shipped policy: through the shield alone a pursuer
     # still hunting stalls until the time-out (`dacoop eval --shield --seed 1000 --json`).
     env = PursuitEnv("training", 3, mode="eval")
     shielded = ControllerSpec(kind="policy", shield=True).build()
     planned = ControllerSpec(kind="policy", shield=True, endgame=True).build()
-    assert [play(shielded, env, k) for k in (3, 5)] == ["timeout", "timeout"]
-    assert [play(planned, env, k) for k in (3, 5)] == ["success", "success"]
+    assert [play(shielded, env, k) for k in (153, 191)] == ["timeout", "timeout"]
+    assert [play(planned, env, k) for k in (153, 191)] == ["success", "success"]
 
 
 def test_the_field_is_read_between_cells_from_the_finite_ones():

@@ -204,14 +204,15 @@ def test_too_many_pursuers_for_the_row():
 
 
 def test_two_obstacles_in_range_the_nearest_one_pushes():
-    # Pursuer at (1.0, 1.5) between a box top 0.3 m below (centre distance) and a circle 0.6 m right.
+    # Pursuer at (0.995, 1.5) between a box top 0.3 m below (centre distance) and a circle 0.805 m
+    # right. 0.995 = 0.5 + 45 x 0.011 is the x of one of the box's sample points (spec section 1).
     arena = make_arena([{"type": "box", "x_m": [0.5, 1.5], "y_m": [1.0, 1.2]},
                         {"type": "circle", "center_m": [1.8, 1.5], "radius_m": 0.2}])
     env = PursuitEnv(arena, n_pursuers=1)
-    env.reset(seed=0, options={"pursuers": [[1.0, 1.5]], "evader": [1.0, 4.5]})
+    env.reset(seed=0, options={"pursuers": [[0.995, 1.5]], "evader": [1.0, 4.5]})
     env.step(np.array([8]), {"evader": STILL})  # eta 0.15, lambda 0.03
     snap = env.snapshot()
-    # The decision used the box's nearest point (1.0, 1.2): F_r = 0.15 (1/0.2 - 1/0.8) / 0.2^2 = 14.0625, straight up.
+    # The decision used the box's nearest sample (0.995, 1.2): F_r = 0.15 (1/0.2 - 1/0.8) / 0.2^2 = 14.0625, straight up.
     np.testing.assert_allclose(snap.F_r[0], [0.0, 14.0625], atol=1e-9)
 
 

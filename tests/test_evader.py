@@ -17,10 +17,16 @@ PARAMS = EvaderParams()
 FAR_POINT = np.array([50.0, 50.0])  # an obstacle point far beyond every influence range
 
 
-def nearest_on_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    ab = b - a
-    t = float(np.clip(np.dot(p - a, ab) / np.dot(ab, ab), 0.0, 1.0))
-    return a + t * ab
+def wall_samples(a: np.ndarray, b: np.ndarray, step_m: float = 0.001) -> np.ndarray:
+    """A segment sampled from a every step_m while within it, as the vectors' wall was (1 mm)."""
+    length = float(np.linalg.norm(b - a))
+    t = np.arange(int(length / step_m + 1e-9) + 1) * step_m
+    return a + np.outer(t / length, b - a)
+
+
+def ten_nearest(p: np.ndarray, samples: np.ndarray) -> np.ndarray:
+    d = np.linalg.norm(samples - p, axis=1)
+    return samples[np.argsort(d, kind="stable")[:10]]
 
 
 def step(position, pursuers, obstacle_point=FAR_POINT, state=None, rng=None):
@@ -28,7 +34,7 @@ def step(position, pursuers, obstacle_point=FAR_POINT, state=None, rng=None):
         np.array(position, dtype=float),
         state if state is not None else EvaderState.initial(),
         np.array(pursuers, dtype=float),
-        np.array(obstacle_point, dtype=float),
+        [tuple(obstacle_point)],
         PARAMS,
         rng if rng is not None else np.random.default_rng(0),
     )
@@ -42,15 +48,14 @@ def cases() -> list[dict]:
 
 
 def test_reference_vectors_reproduced(cases):
-    within_1e3 = 0
     started = carried = 0
     for k, case in enumerate(cases):
         evader = np.array(case["evader"])
         wall = np.array(case["wall"])
-        obstacle = nearest_on_segment(evader, wall[0], wall[1])
+        obstacle = ten_nearest(evader, wall_samples(wall[0], wall[1]))
         expected = case["expected"]
-        # The release measures on a 1 mm point cloud; our exact nearest point agrees to under 1 um.
-        assert abs(np.linalg.norm(evader - obstacle) - expected["nearest_obstacle_distance"]) < 1e-6, k
+        # The release's 1 mm point cloud, started at the wall's first end as ours: the same nearest point.
+        assert abs(np.linalg.norm(evader - obstacle[0]) - expected["nearest_obstacle_distance"]) < 1e-6, k
         heading = tuple(case["heading"])
         state = EvaderState(heading, heading, 0, case["slipping_before"], tuple(case["slip_direction_before"]))
         rng = np.random.default_rng(k)
@@ -58,8 +63,9 @@ def test_reference_vectors_reproduced(cases):
         velocity, new_state, decision = evader_step(evader, state, np.array(case["pursuers"]), obstacle, PARAMS, rng)
 
         error = float(np.max(np.abs(velocity - expected["velocity"])))
-        assert error < 0.01, f"case {k}: velocity {velocity} vs {expected['velocity']}"
-        within_1e3 += error < 1e-3
+        # With the release's 10-point average of the wall repulsion (spec section 6, step 3) on
+        # the same 1 mm point cloud, every case agrees to rounding (the nearest point alone: 292 of 300 to 1e-3).
+        assert error < 1e-9, f"case {k}: velocity {velocity} vs {expected['velocity']}"
         assert decision.wall_following == expected["wall_following"], k
         assert decision.slipping == new_state.slipping == expected["slipping"], k
         if expected["slip_direction"] == case["slip_direction_before"]:
@@ -72,9 +78,6 @@ def test_reference_vectors_reproduced(cases):
         assert math.isclose(float(np.linalg.norm(velocity)), PARAMS.speed_mps, rel_tol=1e-12)
         assert decision.mode in ("flee", "wall-follow", "slip")  # every case panics: never zigzag
         assert rng.bit_generator.state == before, f"case {k}: rng used outside zigzag"
-    # The README: 292 of the 300 agree to 1e-3 (the rest differ through the release's 10-point
-    # average of its wall repulsion). This implementation gives exactly those 292.
-    assert within_1e3 >= 292
     assert (started, carried) == (1, 299)
 
 

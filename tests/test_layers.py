@@ -12,7 +12,7 @@ PACKAGE = Path(__file__).resolve().parent.parent / "dacoop"
 LAYERS = {
     "dacoop.params": 0, "dacoop.geometry": 0, "dacoop.files": 0,
     "dacoop.arena": 1,
-    "dacoop.forces": 2, "dacoop.evader": 2, "dacoop.physics": 2, "dacoop.observation": 2, "dacoop.rewards": 2,
+    "dacoop.forces": 2, "dacoop.evader": 2, "dacoop.obstacle_points": 2, "dacoop.physics": 2, "dacoop.observation": 2, "dacoop.rewards": 2,
     "dacoop.shield": 2, "dacoop.endgame": 2,
     "dacoop.env": 3,
     "dacoop.arguments": 4, "dacoop.controllers": 4, "dacoop.evaluate": 4, "dacoop.pettingzoo_env": 4,

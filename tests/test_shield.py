@@ -154,12 +154,12 @@ def test_the_shield_only_ranks_learned_actions():
 
 
 def test_the_shielded_policy_collides_less_on_the_same_episodes():
-    # The shipped policy collides in 4 of these 80 episodes; with the shield, in none (the
-    # 1000-episode figures are in docs/results.md).
-    env = EnvSpec("training", 3)
-    plain = evaluate(env, ControllerSpec("policy"), 80, seed=1000)
-    shielded = evaluate(env, ControllerSpec("policy", shield=True), 80, seed=1000)
-    assert plain.count("collision") >= 4
+    # In arena (b) the shipped policy collides in 35 of these 40 episodes; with the shield, in 8
+    # (the 1000-episode figures are in docs/results.md).
+    env = EnvSpec("validation", 3)
+    plain = evaluate(env, ControllerSpec("policy"), 40, seed=1000)
+    shielded = evaluate(env, ControllerSpec("policy", shield=True), 40, seed=1000)
+    assert plain.count("collision") >= 20
     assert shielded.count("collision") < plain.count("collision") / 2
     assert "shield" in shielded.controller and math.isfinite(shielded.mean_capture_steps())
 
