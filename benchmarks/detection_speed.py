@@ -17,10 +17,10 @@ import time
 import cv2
 import numpy as np
 
-from dacoop.geometry import wrap_angle
 from dacoop.robots.synthetic import example_rig, render_frame
 from dacoop.robots.tags import TAG_FAMILY, TagDetector
 from dacoop.robots.tracking import robot_poses, solve_camera_pose
+from dacoop.sim.geometry import wrap_angle
 
 
 def median_ms(fn, inputs) -> tuple[float, list]:

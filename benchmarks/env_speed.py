@@ -12,11 +12,11 @@ import time
 import numpy as np
 
 from dacoop import PursuitEnv
-from dacoop.arena import load_arena
-from dacoop.evader import evader_step
-from dacoop.forces import decide
-from dacoop.obstacle_points import arena_index
-from dacoop.params import N_ACTIONS, action_parameters
+from dacoop.sim.arena import load_arena
+from dacoop.sim.evader import evader_step
+from dacoop.sim.forces import decide
+from dacoop.sim.obstacle_points import arena_index
+from dacoop.sim.params import N_ACTIONS, action_parameters
 
 
 def per_call_us(fn, repeat: int) -> float:

@@ -7,8 +7,8 @@ pass for the 3 pursuers, through torch and through the numpy copy of the weights
 
 It also plays evaluation episodes (training arena, 3 pursuers) with the shipped policy's
 network acting for all pursuers in one batched pass, and prints environment steps per
-second, also with the safety shield (dacoop.shield) checking every action, and with the
-endgame planner (dacoop.endgame) as well, and the cost of one sweep of the planner's
+second, also with the safety shield (dacoop.control.shield) checking every action, and with the
+endgame planner (dacoop.control.endgame) as well, and the cost of one sweep of the planner's
 distance field. The episodes are those an evaluation plays: untrained weights would
 collide within a few dozen steps, and time resets more than steps.
 
@@ -30,13 +30,13 @@ import time
 import numpy as np
 import torch
 
-from dacoop.endgame import EndgameParams
-from dacoop.learner import D3QNLearner
-from dacoop.observation import N_LOCAL, SLOT_SIZE, observation_size
-from dacoop.params import N_ACTIONS
-from dacoop.policy import HEAD_HIDDEN, HIDDEN, TEAMMATE_FEATURES, Policy, PolicyMetadata, load_policy
-from dacoop.replay import PrioritizedReplay
-from dacoop.shield import ShieldParams
+from dacoop.control.endgame import EndgameParams
+from dacoop.control.policy import HEAD_HIDDEN, HIDDEN, TEAMMATE_FEATURES, Policy, PolicyMetadata, load_policy
+from dacoop.control.shield import ShieldParams
+from dacoop.learning.learner import D3QNLearner
+from dacoop.learning.replay import PrioritizedReplay
+from dacoop.sim.observation import N_LOCAL, SLOT_SIZE, observation_size
+from dacoop.sim.params import N_ACTIONS
 
 BATCH = 128
 CAPACITY = 1_000_000
@@ -100,11 +100,11 @@ def microseconds(fn, repeats: int) -> float:
 
 def eval_steps_per_s(policy: Policy, steps: int, shield=None, endgame=None) -> float:
     """Evaluation-mode steps per second with the policy acting, through the shield if one
-    (dacoop.shield.ShieldParams) is given, and with the endgame planner if its parameters
-    (dacoop.endgame.EndgameParams) are."""
+    (dacoop.control.shield.ShieldParams) is given, and with the endgame planner if its parameters
+    (dacoop.control.endgame.EndgameParams) are."""
     from dacoop import PursuitEnv
-    from dacoop.evaluate import episode_seed
-    from dacoop.policy import PolicyController
+    from dacoop.control.evaluate import episode_seed
+    from dacoop.control.policy import PolicyController
 
     env, controller = PursuitEnv("training", N_PURSUERS, mode="eval"), PolicyController(policy, shield, endgame)
     obs, _ = env.reset(seed=episode_seed(0, 0))
@@ -121,7 +121,7 @@ def eval_steps_per_s(policy: Policy, steps: int, shield=None, endgame=None) -> f
 def endgame_sweep_us() -> float:
     """One sweep of the endgame planner's distance field over the training arena's 2 cm grid
     (180 x 250 cells), from one goal cell: each sweep does the same array work."""
-    from dacoop.endgame import Wave
+    from dacoop.control.endgame import Wave
 
     cell_m = EndgameParams().cell_m
     free = np.ones((round(5.0 / cell_m), round(3.6 / cell_m)), dtype=bool)

@@ -20,7 +20,7 @@ import time
 
 import numpy as np
 
-from dacoop.controllers import ControllerSpec
+from dacoop.control.controllers import ControllerSpec
 from dacoop.robots.lab import load_lab
 from dacoop.robots.simulate import Simulation, format_report
 from dacoop.robots.tags import TagDetector

@@ -18,8 +18,8 @@ import os
 import time
 from pathlib import Path
 
-from dacoop.controllers import FixedApf
-from dacoop.env import PursuitEnv
+from dacoop.control.controllers import FixedApf
+from dacoop.sim.env import PursuitEnv
 from dacoop.viewer.live import LiveView
 
 CHROMIUM = Path("/usr/bin/chromium")

@@ -13,14 +13,14 @@ from dacoop.arguments import count, output_file, seed
 
 
 def _arena_check(args: argparse.Namespace) -> int:
-    from dacoop.arena import check_files
+    from dacoop.sim.arena import check_files
 
     return check_files(args.files)
 
 
 def _eval(args: argparse.Namespace) -> int:
-    from dacoop.controllers import spec_from_args
-    from dacoop.evaluate import EnvSpec, EvaluationInterrupted, evaluate
+    from dacoop.control.controllers import spec_from_args
+    from dacoop.control.evaluate import EnvSpec, EvaluationInterrupted, evaluate
 
     controller = spec_from_args(args)
     env = EnvSpec(arena=args.arena, n_pursuers=args.pursuers, action_space=controller.action_space())
@@ -42,7 +42,8 @@ def _train(args: argparse.Namespace) -> int:
     import dataclasses
     from pathlib import Path
 
-    from dacoop.train import RECIPES, TrainConfig, load_config, saved_state, train
+    from dacoop.learning.runs import RECIPES, TrainConfig, load_config, saved_state
+    from dacoop.learning.train import train
 
     overrides = (("episodes", args.episodes), ("updates_per_step", args.updates_per_step),
                  ("epsilon_start", args.epsilon_start), ("lr", args.lr), ("lr_end", args.lr_end),
@@ -81,7 +82,7 @@ def _train(args: argparse.Namespace) -> int:
 
 
 def _average(args: argparse.Namespace) -> int:
-    from dacoop.policy import average_policies, save_checkpoint
+    from dacoop.control.policy import average_policies, save_checkpoint
 
     policy = average_policies(args.checkpoints)
     save_checkpoint(args.out, policy.network, policy.metadata)
@@ -107,8 +108,8 @@ def _arena_names(text: str) -> tuple[str, ...]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from dacoop.controllers import add_controller_arguments
-    from dacoop.report import add_report_parser
+    from dacoop.control.controllers import add_controller_arguments
+    from dacoop.learning.report import add_report_parser
     from dacoop.robots.cli import add_calibrate_parser, add_robots_parser, add_tags_parser
     from dacoop.viewer.cli import add_replay_parser, add_view_arguments, add_view_parser
 
@@ -162,7 +163,7 @@ def build_parser() -> argparse.ArgumentParser:
     tr.add_argument("--init", metavar="POLICY",
                     help="start from this policy's weights (a checkpoint or 'default') instead of fresh ones")
     tr.add_argument("--shield", action="store_true",
-                    help="act through the safety shield (dacoop.shield) while training and evaluating checkpoints")
+                    help="act through the safety shield (dacoop.control.shield) while training and evaluating checkpoints")
     tr.add_argument("--out", help="run folder (created)")
     tr.add_argument("--resume", metavar="RUN", help="continue the run in this folder")
     tr.add_argument("--seed", type=seed, default=0)

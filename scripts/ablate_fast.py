@@ -16,7 +16,8 @@ import dataclasses
 import json
 from pathlib import Path
 
-from dacoop.train import RECIPES, TrainConfig, read_metrics, train
+from dacoop.learning.runs import RECIPES, TrainConfig, read_metrics
+from dacoop.learning.train import train
 
 VARIANTS = {
     "fast": {},

@@ -18,9 +18,9 @@ import argparse
 import json
 from pathlib import Path
 
-from dacoop.arena import load_arena
-from dacoop.controllers import add_controller_arguments, spec_from_args
-from dacoop.evaluate import EnvSpec, evaluate, wilson_interval
+from dacoop.control.controllers import add_controller_arguments, spec_from_args
+from dacoop.control.evaluate import EnvSpec, evaluate, wilson_interval
+from dacoop.sim.arena import load_arena
 
 # (name, o6's x range, o6's y range, what changed); arena (b) is 3.6 m wide.
 VARIANTS = (

@@ -15,8 +15,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from dacoop.controllers import controller_spec
-from dacoop.evaluate import EnvSpec, evaluate
+from dacoop.control.controllers import controller_spec
+from dacoop.control.evaluate import EnvSpec, evaluate
 
 TEAMS = [("training", 3), ("training", 4), ("training", 5), ("training", 6), ("validation", 3)]
 CONTROLLERS = {

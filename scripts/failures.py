@@ -43,10 +43,10 @@ from pathlib import Path
 import numpy as np
 
 from dacoop import PursuitEnv
-from dacoop.controllers import add_controller_arguments, spec_from_args
-from dacoop.endgame import ring_capacity
-from dacoop.evaluate import episode_seed
-from dacoop.report import arena_map
+from dacoop.control.controllers import add_controller_arguments, spec_from_args
+from dacoop.control.endgame import ring_capacity
+from dacoop.control.evaluate import episode_seed
+from dacoop.learning.report import arena_map
 
 
 def main() -> None:

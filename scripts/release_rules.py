@@ -36,11 +36,11 @@ from unittest import mock
 
 import numpy as np
 
-import dacoop.evader
+import dacoop.sim.evader
 from dacoop import PursuitEnv
-from dacoop.controllers import add_controller_arguments, spec_from_args
-from dacoop.evaluate import OUTCOMES, EpisodeResult, EvalResult, episode_seed, play_episode
-from dacoop.physics import Contacts, Physics
+from dacoop.control.controllers import add_controller_arguments, spec_from_args
+from dacoop.control.evaluate import OUTCOMES, EpisodeResult, EvalResult, episode_seed, play_episode
+from dacoop.sim.physics import Contacts, Physics
 
 FREEZE_M = 0.03
 """The release stops the evader once its centre is this close to an obstacle point."""
@@ -123,7 +123,7 @@ def play(env: PursuitEnv, controller, seed: int, episodes: int) -> tuple[EvalRes
     """The episodes' results, and in how many of them the evader froze."""
     result, froze = EvalResult(controller.name, env.arena.name, env.n, seed), 0
     release_law = isinstance(env, ReleaseEnv) and env.evader_law
-    with mock.patch.object(dacoop.evader, "repulsion_gain", release_gain) if release_law else nullcontext():
+    with mock.patch.object(dacoop.sim.evader, "repulsion_gain", release_gain) if release_law else nullcontext():
         for k in range(episodes):
             result.episodes.append(EpisodeResult(k, *play_episode(env, controller, episode_seed(seed, k))))
             froze += release_law and env.froze

@@ -23,9 +23,9 @@ from collections import Counter
 
 import numpy as np
 
-from dacoop.controllers import ControllerSpec
-from dacoop.env import PursuitEnv
+from dacoop.control.controllers import ControllerSpec
 from dacoop.robots.simulate import Simulation, staged_lab
+from dacoop.sim.env import PursuitEnv
 
 LAYERS = {"endgame": "shield + endgame", "shield": "shield", "none": "the policy alone"}
 

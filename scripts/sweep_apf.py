@@ -11,9 +11,9 @@ import argparse
 import json
 from pathlib import Path
 
-from dacoop.controllers import ControllerSpec
-from dacoop.evaluate import EnvSpec, evaluate
-from dacoop.params import ETAS, LAMBDAS
+from dacoop.control.controllers import ControllerSpec
+from dacoop.control.evaluate import EnvSpec, evaluate
+from dacoop.sim.params import ETAS, LAMBDAS
 
 
 def main() -> None:

@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from dacoop.arena import Arena
+from dacoop.sim.arena import Arena
 
 # A shell without job control starts a command run in the background (`pytest ... &`) with
 # SIGINT ignored, and the commands the tests start would inherit that: the Ctrl-C tests

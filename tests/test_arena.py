@@ -17,7 +17,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pydantic import ValidationError
 
-from dacoop.arena import (
+from dacoop.sim.arena import (
     ROBOT_RADIUS_M,
     Arena,
     ArenaError,
@@ -470,7 +470,7 @@ def test_check_files_reports_each_file(tmp_path):
 def test_module_command_line_checks_files(tmp_path):
     bad = tmp_path / "lab.json"
     bad.write_text("[]")
-    run = subprocess.run([sys.executable, "-m", "dacoop.arena", "arenas/training.json", str(bad)],
+    run = subprocess.run([sys.executable, "-m", "dacoop.sim.arena", "arenas/training.json", str(bad)],
                          cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert run.returncode == 1
     assert run.stdout.splitlines() == [

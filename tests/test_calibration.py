@@ -7,8 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from dacoop.robots.calibration import (Calibration, CalibrationError, CharucoBoardSpec, calibrate,
-                                       render_charuco_views)
+from dacoop.robots.calibration import Calibration, CalibrationError, CharucoBoardSpec, calibrate, render_charuco_views
 from dacoop.robots.tracking import CameraModel, CameraPose
 
 SPEC = CharucoBoardSpec()

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from dacoop import PursuitEnv
-from dacoop.controllers import ControllerSpec
-from dacoop.endgame import (
+from dacoop.control.controllers import ControllerSpec
+from dacoop.control.endgame import (
     GRID_SLICE_CELLS,
     EndgameParams,
     EndgamePlanner,
@@ -18,8 +18,9 @@ from dacoop.endgame import (
     sample_field,
     spots_leaving_room,
 )
-from dacoop.evaluate import episode_seed
-from dacoop.shield import Lookahead, ShieldParams, shield_actions
+from dacoop.control.evaluate import episode_seed
+from dacoop.control.shield import ShieldParams, shield_actions
+from dacoop.sim.lookahead import Lookahead
 
 R = 0.1
 ROOM_M = (2.0, 2.0)

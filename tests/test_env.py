@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from dacoop import PursuitEnv
-from dacoop.params import N_ACTIONS
+from dacoop.sim.params import N_ACTIONS
 from tests.conftest import make_arena
 
 STILL = (0.0, 0.0)

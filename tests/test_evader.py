@@ -1,4 +1,4 @@
-"""The evader's escape policy (dacoop.evader) against the authors' vectors and by hand."""
+"""The evader's escape policy (dacoop.sim.evader) against the authors' vectors and by hand."""
 
 from __future__ import annotations
 
@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dacoop.evader import MODES, EvaderDecision, EvaderState, evader_step, panic
-from dacoop.params import EvaderParams
+from dacoop.sim.evader import MODES, EvaderDecision, EvaderState, evader_step, panic
+from dacoop.sim.params import EvaderParams
 
-VECTORS = Path("/work/shared/reference/vectors/evader_vectors.json")
+VECTORS = Path(__file__).resolve().parent / "data" / "evader_vectors.json"  # a copy of shared/reference/vectors
 PARAMS = EvaderParams()
 FAR_POINT = np.array([50.0, 50.0])  # an obstacle point far beyond every influence range
 

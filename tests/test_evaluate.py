@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from dacoop import PursuitEnv
-from dacoop.controllers import ControllerSpec, ModifiedApf
-from dacoop.evaluate import EnvSpec, EpisodeResult, EvalResult, episode_seed, evaluate, wilson_interval
+from dacoop.control.controllers import ControllerSpec, ModifiedApf
+from dacoop.control.evaluate import EnvSpec, EpisodeResult, EvalResult, episode_seed, evaluate, wilson_interval
 from tests.conftest import make_arena
 
 

@@ -1,4 +1,4 @@
-"""Pursuer force laws and wall following (dacoop.forces) against the authors' vectors and by hand."""
+"""Pursuer force laws and wall following (dacoop.sim.forces) against the authors' vectors and by hand."""
 
 from __future__ import annotations
 
@@ -9,12 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dacoop.forces import (
-    ApfResult, apf_step, attractive, inter_individual, repulsion_gain, repulsive, wall_follow,
-)
-from dacoop.params import ApfParams
+from dacoop.sim.forces import ApfResult, apf_step, attractive, inter_individual, repulsion_gain, repulsive, wall_follow
+from dacoop.sim.params import ApfParams
 
-VECTORS = Path("/work/shared/reference/vectors/apf_vectors.json")
+VECTORS = Path(__file__).resolve().parent / "data" / "apf_vectors.json"  # a copy of shared/reference/vectors
 PARAMS = ApfParams()
 
 

@@ -13,10 +13,11 @@ from pathlib import Path
 import pytest
 import torch
 
-from dacoop.arena import ArenaError, load_arena
+from dacoop.control.policy import CheckpointMismatch, load_policy
 from dacoop.files import MAX_FILE_BYTES, UserFileError, inside, read_user_file, safe_file_name
-from dacoop.policy import CheckpointMismatch, load_policy
-from dacoop.train import RECIPES, TrainConfig, train
+from dacoop.learning.runs import RECIPES, TrainConfig
+from dacoop.learning.train import train
+from dacoop.sim.arena import ArenaError, load_arena
 
 TINY = dataclasses.replace(RECIPES["fast"], episodes=2, n_envs=2, replay_capacity=20_000, learning_starts=300,
                            updates_per_step=0.5, epsilon_decay_episodes=8)
@@ -205,7 +206,7 @@ def _checkpoint(tmp_path: Path, change_metadata=None, change_network=None) -> Pa
 
 
 def load_policy_path() -> Path:
-    from dacoop.policy import resolve_policy
+    from dacoop.control.policy import resolve_policy
 
     return resolve_policy("default")
 

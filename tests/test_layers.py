@@ -8,17 +8,17 @@ from pathlib import Path
 import pytest
 
 PACKAGE = Path(__file__).resolve().parent.parent / "dacoop"
-# Lower number = lower layer. A module may import only modules of its own layer or below.
+# Lower number = lower layer: the folders, and the order within dacoop.sim. A module may import
+# only modules of its own layer or below.
 LAYERS = {
-    "dacoop.params": 0, "dacoop.geometry": 0, "dacoop.files": 0,
-    "dacoop.arena": 1,
-    "dacoop.forces": 2, "dacoop.evader": 2, "dacoop.obstacle_points": 2, "dacoop.physics": 2, "dacoop.observation": 2, "dacoop.rewards": 2,
-    "dacoop.shield": 2, "dacoop.endgame": 2,
-    "dacoop.env": 3,
-    "dacoop.arguments": 4, "dacoop.controllers": 4, "dacoop.evaluate": 4, "dacoop.pettingzoo_env": 4,
-    "dacoop.replay": 4, "dacoop.policy": 4, "dacoop.learner": 4,
-    "dacoop.train": 5, "dacoop.report": 5, "dacoop.viewer": 5, "dacoop.robots": 5,
-    "dacoop.cli": 6,
+    "dacoop.files": 0, "dacoop.arguments": 0, "dacoop.sim.params": 0, "dacoop.sim.geometry": 0,
+    "dacoop.sim.arena": 1,
+    "dacoop.sim": 2,  # the laws, the physics, the sampled boundary, lookahead
+    "dacoop.sim.env": 3,
+    "dacoop.sim.pettingzoo_env": 4,
+    "dacoop.control": 5,
+    "dacoop.learning": 6, "dacoop.viewer": 6, "dacoop.robots": 6,
+    "dacoop.cli": 7,
 }
 
 
@@ -54,8 +54,26 @@ def test_imports_go_down(name, path):
 
 
 def test_environment_and_policy_load_without_heavy_libraries():
-    code = ("import sys, dacoop.env, dacoop.controllers; bad = {'torch', 'viser', 'cv2', 'serial'} & set(sys.modules); "
+    code = ("import sys, dacoop.sim.env, dacoop.control.controllers; bad = {'torch', 'viser', 'cv2', 'serial'} & set(sys.modules); "
             "print(sorted(bad))")
     assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip() == "[]"
-    code = "import sys, dacoop.policy; print('pymunk' in sys.modules)"
+    code = "import sys, dacoop.control.policy; print('pymunk' in sys.modules)"
     assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip() == "False"
+
+
+def test_no_import_circle():
+    """Imports anywhere in a module (at the top or inside a function) form no circle."""
+    graph = {name: {m for m in imported(path) if m in dict(modules())} for name, path in modules()}
+    done: set[str] = set()
+
+    def visit(name: str, path: tuple[str, ...]) -> None:
+        if name in path:
+            raise AssertionError("import circle: " + " -> ".join(path[path.index(name):] + (name,)))
+        if name not in done:
+            for m in graph[name]:
+                visit(m, path + (name,))
+            done.add(name)
+
+    for name in graph:
+        visit(name, ())
+

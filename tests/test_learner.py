@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 import torch
 
-from dacoop.learner import D3QNLearner, double_dqn_target
-from dacoop.policy import Policy, PolicyMetadata, QNetwork
-from dacoop.replay import Batch
+from dacoop.control.policy import Policy, PolicyMetadata, QNetwork
+from dacoop.learning.learner import D3QNLearner, double_dqn_target
+from dacoop.learning.replay import Batch
 
 
 @pytest.fixture(autouse=True)

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from dacoop.observation import observation_size, observe
+from dacoop.sim.observation import observation_size, observe
 
 
 def test_hand_computed_layout():

@@ -7,11 +7,18 @@ import numpy as np
 import pytest
 
 from dacoop import PursuitEnv
-from dacoop.arena import load_arena
-from dacoop.evader import EvaderState, evader_step
-from dacoop.obstacle_points import (NearestPoints, arena_index, arena_points, arena_runs, box_runs, circle_run,
-                                    polygon_runs)
-from dacoop.params import EvaderParams
+from dacoop.sim.arena import load_arena
+from dacoop.sim.evader import EvaderState, evader_step
+from dacoop.sim.obstacle_points import (
+    NearestPoints,
+    arena_index,
+    arena_points,
+    arena_runs,
+    box_runs,
+    circle_run,
+    polygon_runs,
+)
+from dacoop.sim.params import EvaderParams
 from tests.conftest import make_arena
 
 

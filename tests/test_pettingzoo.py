@@ -6,7 +6,7 @@ pytest.importorskip("pettingzoo")
 
 from pettingzoo.test import parallel_api_test  # noqa: E402
 
-from dacoop.pettingzoo_env import PursuitParallelEnv  # noqa: E402
+from dacoop.sim.pettingzoo_env import PursuitParallelEnv  # noqa: E402
 
 
 @pytest.mark.parametrize("mode", ["eval", "train"])

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from dacoop.physics import Physics
+from dacoop.sim.physics import Physics
 from tests.conftest import make_arena
 
 BOX = {"type": "box", "name": "b", "x_m": [1.0, 2.0], "y_m": [2.0, 2.5]}
@@ -94,7 +94,7 @@ def test_placed_robot_is_seen_by_queries_at_once():
 def test_direct_query_equals_pymunks_public_query():
     import pymunk
 
-    from dacoop.physics import OBSTACLE
+    from dacoop.sim.physics import OBSTACLE
 
     w = world()
     points = np.random.default_rng(0).uniform([0.05, 0.05], [3.55, 4.95], (200, 2))

@@ -11,8 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from dacoop.observation import LAYOUT_VERSION
-from dacoop.policy import (
+from dacoop.control.policy import (
     CheckpointMismatch,
     NumpyWeights,
     Policy,
@@ -26,6 +25,7 @@ from dacoop.policy import (
     read_metadata,
     save_checkpoint,
 )
+from dacoop.sim.observation import LAYOUT_VERSION
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -311,7 +311,7 @@ def test_loading_a_policy_does_not_need_the_simulator(tmp_path):
         "import sys\n"
         "sys.modules['pymunk'] = None  # importing pymunk now fails\n"
         "import numpy as np\n"
-        "from dacoop.policy import load_policy\n"
+        "from dacoop.control.policy import load_policy\n"
         f"policy = load_policy({str(path)!r}, expect='dacoop')\n"
         "print(policy.act(np.zeros((3, 9), dtype=np.float32)).shape)\n"
     )

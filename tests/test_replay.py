@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dacoop.replay import PrioritizedReplay, SumTree
+from dacoop.learning.replay import PrioritizedReplay, SumTree
 
 
 def filled(n: int, capacity: int | None = None, width: int = 3, **kwargs) -> PrioritizedReplay:

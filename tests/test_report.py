@@ -5,9 +5,9 @@ import json
 import pytest
 
 from dacoop.cli import build_parser, main
-from dacoop.evaluate import EpisodeResult, EvalResult
-from dacoop.report import rolling_success
-from dacoop.train import TrainConfig
+from dacoop.control.evaluate import EpisodeResult, EvalResult
+from dacoop.learning.report import rolling_success
+from dacoop.learning.runs import TrainConfig
 
 
 def _evaluation(path, controller, arena, n, outcomes):
@@ -96,8 +96,8 @@ def test_report_refuses_a_folder_that_is_not_a_run_before_writing(tmp_path, caps
 def test_arena_map_draws_the_points_over_the_arena(tmp_path):
     import matplotlib.image
 
-    from dacoop.arena import load_arena
-    from dacoop.report import arena_map
+    from dacoop.learning.report import arena_map
+    from dacoop.sim.arena import load_arena
 
     arena = load_arena("validation")
     bare, marked = tmp_path / "bare.png", tmp_path / "marked.png"

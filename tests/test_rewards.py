@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from dacoop.params import RewardParams
-from dacoop.rewards import TERMS, phi, step_reward
+from dacoop.sim.params import RewardParams
+from dacoop.sim.rewards import TERMS, phi, step_reward
 
 P = RewardParams()
 UP = np.array([[0.0, 1.0]])

@@ -11,19 +11,27 @@ import signal
 import numpy as np
 import pytest
 
-from dacoop.arena import load_arena
-from dacoop.controllers import ControllerSpec, FixedApf
-from dacoop.endgame import EndgameParams
-from dacoop.env import PursuitEnv
-from dacoop.params import WorldParams
-from dacoop.robots.backend import (ESTOP, OUTSIDE, TAG_LOST, CameraFeed, RobotBackend, SafetyLimits, hold_reason,
-                                   inside_safe_area)
+from dacoop.control.controllers import ControllerSpec, FixedApf
+from dacoop.control.endgame import EndgameParams
+from dacoop.control.shield import ShieldParams
+from dacoop.robots.backend import (
+    ESTOP,
+    OUTSIDE,
+    TAG_LOST,
+    CameraFeed,
+    RobotBackend,
+    SafetyLimits,
+    hold_reason,
+    inside_safe_area,
+)
 from dacoop.robots.camera import CameraError, Frame, FrameSource
 from dacoop.robots.lab import load_lab
 from dacoop.robots.loop import TELEOP_HOLD_S, VIEWER_LOST_S, Session, choose_controller, interrupts_stop, layers_for
 from dacoop.robots.synthetic import Scene, SyntheticCamera, render_frame
 from dacoop.robots.tracking import CameraPose, PoseEstimate, RobotTag
-from dacoop.shield import ShieldParams
+from dacoop.sim.arena import load_arena
+from dacoop.sim.env import PursuitEnv
+from dacoop.sim.params import WorldParams
 
 DT = 1 / 15
 LATENCY_S = 0.03

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from dacoop.controllers import ControllerSpec
+from dacoop.control.controllers import ControllerSpec
 from dacoop.robots.lab import load_lab
 from dacoop.robots.protocol import RobotState
 from dacoop.robots.simulate import Fault, Simulation, format_report, staged_lab

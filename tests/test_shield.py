@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 from dacoop import PursuitEnv
-from dacoop.controllers import ControllerSpec
-from dacoop.evaluate import EnvSpec, evaluate
-from dacoop.shield import Lookahead, ShieldParams, shield_actions
+from dacoop.control.controllers import ControllerSpec
+from dacoop.control.evaluate import EnvSpec, evaluate
+from dacoop.control.shield import ShieldParams, shield_actions
+from dacoop.sim.lookahead import Lookahead
 
 R = 0.1
 STEP = 0.03

@@ -10,13 +10,34 @@ import cv2
 import numpy as np
 import pytest
 
-from dacoop.geometry import wrap_angle
-from dacoop.robots.camera import (CameraError, Frame, LiveSource, RecordedSource, VideoFileSource, open_device,
-                                  open_source, open_stream, write_recording)
+from dacoop.robots.camera import (
+    CameraError,
+    Frame,
+    LiveSource,
+    RecordedSource,
+    VideoFileSource,
+    open_device,
+    open_source,
+    open_stream,
+    write_recording,
+)
 from dacoop.robots.synthetic import SyntheticSource, example_rig, render_frame
 from dacoop.robots.tags import TagDetector
-from dacoop.robots.tracking import (CameraModel, CameraPose, PoseEstimate, ReferenceTag, RobotTag, Tracker,
-                                    TrackingError, fuse, planar_pose, robot_poses, solve_camera_pose, tag_corners)
+from dacoop.robots.tracking import (
+    CameraModel,
+    CameraPose,
+    PoseEstimate,
+    ReferenceTag,
+    RobotTag,
+    Tracker,
+    TrackingError,
+    fuse,
+    planar_pose,
+    robot_poses,
+    solve_camera_pose,
+    tag_corners,
+)
+from dacoop.sim.geometry import wrap_angle
 
 
 @pytest.fixture(scope="module")

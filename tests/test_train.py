@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 import torch
 
-from dacoop.arena import ArenaError
-from dacoop.train import RECIPES, NStep, RunningStd, TrainConfig, load_config, saved_state, train
+from dacoop.learning.runs import RECIPES, TrainConfig, load_config, saved_state
+from dacoop.learning.train import NStep, RunningStd, train
+from dacoop.sim.arena import ArenaError
 
 TINY = dataclasses.replace(RECIPES["fast"], episodes=8, n_envs=2, replay_capacity=20_000, learning_starts=300,
                            updates_per_step=0.5, epsilon_decay_episodes=8)
@@ -51,7 +52,7 @@ def _weights(path: Path) -> dict:
 def test_kill_and_resume_equals_an_uninterrupted_run(tmp_path):
     straight = train(_config(tmp_path / "a"), progress=False)  # compiled, as users train
     killed = tmp_path / "b"
-    code = (f"from dacoop.train import TrainConfig, train; import json; "
+    code = (f"from dacoop.learning.runs import TrainConfig; from dacoop.learning.train import train; import json; "
             f"train(TrainConfig.from_dict(json.loads({json.dumps(json.dumps(_config(killed).to_dict()))})), progress=False)")
     proc = subprocess.Popen([sys.executable, "-c", code])
     loop = killed / "state" / "loop.json"
@@ -132,8 +133,8 @@ def test_resume_refuses_a_different_configuration(tmp_path):
 
 @pytest.mark.slow
 def test_a_short_run_on_a_small_arena_beats_random_actions(tmp_path):
-    from dacoop.evaluate import episode_seed
-    from dacoop.policy import PolicyController, load_policy
+    from dacoop.control.evaluate import episode_seed
+    from dacoop.control.policy import PolicyController, load_policy
     from tests.conftest import make_arena
 
     arena = make_arena(size=(2.4, 2.4), pursuer_region=((0.2, 2.2), (0.2, 0.5)),
@@ -227,18 +228,18 @@ def test_mixed_teams_keep_one_replay_per_team_size_and_resume_exactly(tmp_path):
 def test_environments_take_the_training_arenas_in_turn(tmp_path):
     from unittest import mock
 
-    import dacoop.train
+    import dacoop.learning.train
 
     config = dataclasses.replace(_config(tmp_path / "run"), recipe=dataclasses.replace(TINY, episodes=2, n_envs=3),
                                  train_arenas=("training", "gap-left"))
     assert config.env_arenas() == ("training", "gap-left", "training")
     assert dataclasses.replace(config, train_arenas=()).env_arenas() == ("training",) * 3
-    with mock.patch.object(dacoop.train, "PursuitEnv", wraps=dacoop.train.PursuitEnv) as built:
+    with mock.patch.object(dacoop.learning.train, "PursuitEnv", wraps=dacoop.learning.train.PursuitEnv) as built:
         run = train(config, progress=False, compile=False)
     assert [call.args[0] for call in built.call_args_list] == ["training", "gap-left", "training"]
     assert TrainConfig.from_dict(json.loads((run / "config.json").read_text())) == config
     # Checkpoints are evaluated in config.arena only, and say so.
-    from dacoop.policy import read_metadata
+    from dacoop.control.policy import read_metadata
 
     assert read_metadata(run / "last.pt").arena == "training"
 
@@ -267,7 +268,7 @@ def test_bad_settings_are_refused_before_anything_is_written(tmp_path, change, e
 
 
 def test_init_starts_both_networks_from_the_policy(tmp_path):
-    from dacoop.policy import load_policy, read_metadata
+    from dacoop.control.policy import load_policy, read_metadata
 
     # No update is made (learning never starts), so the run ends with the weights it began with.
     recipe = dataclasses.replace(TINY, episodes=2, learning_starts=10**9)
@@ -284,7 +285,7 @@ def test_init_starts_both_networks_from_the_policy(tmp_path):
 def test_the_learning_rate_falls_linearly_over_the_episodes(tmp_path):
     from unittest import mock
 
-    from dacoop.learner import D3QNLearner
+    from dacoop.learning.learner import D3QNLearner
 
     recipe = dataclasses.replace(TINY, lr=1e-3, lr_end=2e-4)
     with mock.patch.object(D3QNLearner, "set_learning_rate", autospec=True,
@@ -319,13 +320,13 @@ def test_train_command_reads_team_sizes_and_arenas_and_names_bad_ones(capsys):
 def test_a_shielded_run_acts_through_the_shield_and_says_so(tmp_path):
     from unittest import mock
 
-    import dacoop.train
-    from dacoop.shield import shield_actions
+    import dacoop.learning.train
+    from dacoop.control.shield import shield_actions
 
     recipe = dataclasses.replace(TINY, episodes=2, learning_starts=10**9)
     config = dataclasses.replace(_config(tmp_path / "run"), recipe=recipe, init="default", shield=True,
                                  checkpoint_every=2)
-    with mock.patch.object(dacoop.train, "shield_actions", wraps=shield_actions) as shield:
+    with mock.patch.object(dacoop.learning.train, "shield_actions", wraps=shield_actions) as shield:
         run = train(config, progress=False, compile=False)
     # Every step of both environments goes through it; the exploring actions are its nominal ones.
     steps = sum(json.loads(line)["steps"] for line in (run / "metrics.jsonl").read_text().splitlines()
@@ -340,7 +341,7 @@ def test_ctrl_c_says_how_to_go_on(tmp_path, capsys):
     from dacoop.cli import main
 
     run = tmp_path / "run"
-    with mock.patch("dacoop.train.train", side_effect=KeyboardInterrupt):
+    with mock.patch("dacoop.learning.train.train", side_effect=KeyboardInterrupt):
         assert main(["train", "--out", str(run)]) == 130
         assert "dacoop train: interrupted; before the run began" in capsys.readouterr().err
         run.mkdir()

@@ -20,8 +20,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dacoop.controllers import FixedApf, controller_spec
-from dacoop.env import PursuitEnv
+from dacoop.control.controllers import FixedApf, controller_spec
+from dacoop.sim.env import PursuitEnv
 from dacoop.viewer.app import Viewer
 from dacoop.viewer.cli import add_replay_parser, add_view_arguments, add_view_parser
 from dacoop.viewer.live import LiveView
@@ -448,7 +448,7 @@ def test_playback_steps_through_the_recording():
 
 
 def test_learned_policies_drive_the_viewer_and_show_their_q_values(tmp_path):
-    from dacoop.policy import PolicyMetadata, QNetwork, save_checkpoint
+    from dacoop.control.policy import PolicyMetadata, QNetwork, save_checkpoint
 
     paths = {}
     for space in ("dacoop", "heading"):

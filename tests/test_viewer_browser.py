@@ -2,7 +2,8 @@
 
 One browser and one viewer serve the whole module; the tests run in file order, each leaving
 the viewer paused. The viewer watches a copy of the training arena in a temporary folder,
-which the arena tests break and fix. The first test writes docs/viewer-screenshot.png.
+which the arena tests break and fix. The first test takes the screenshot that
+`python scripts/viewer_screenshot.py` saves as docs/viewer-screenshot.png.
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ from __future__ import annotations
 import io
 import json
 import math
+import os
 import shutil
 import threading
 import time
@@ -33,7 +35,9 @@ from dacoop.viewer.settings import ViewerConfig  # noqa: E402
 from dacoop.viewer.teleop import TURN_STEP_RAD  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
-SCREENSHOT = REPO / "docs" / "viewer-screenshot.png"
+SCREENSHOT = "DACOOP_SCREENSHOT"
+"""Where the first test saves its screenshot, if set (scripts/viewer_screenshot.py sets it to
+docs/viewer-screenshot.png); otherwise a temporary folder, so the tests leave the docs alone."""
 WIDTH, HEIGHT = 1280, 800
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader",
          "--disable-background-networking", "--disable-component-update", "--disable-sync", "--no-first-run"]
@@ -130,13 +134,14 @@ def set_checkbox(page, label: str, checked: bool) -> None:
         box.click()
 
 
-def test_page_connects_and_shows_the_robots(page, viewer):
+def test_page_connects_and_shows_the_robots(page, viewer, tmp_path):
     time.sleep(2.0)  # 5x speed: about 100 steps, so arrows and trails show in the screenshot
     pause(page, viewer)
     page.get_by_text("Software WebGL rendering detected").locator("xpath=../..").locator("button").click()
     time.sleep(2.5)  # the scene fades in
-    SCREENSHOT.parent.mkdir(exist_ok=True)
-    page.screenshot(path=str(SCREENSHOT))
+    shot = Path(os.environ.get(SCREENSHOT) or tmp_path / "viewer-screenshot.png")
+    page.screenshot(path=str(shot))
+    assert shot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
     # Labels and arrows drawn over a robot would hide its colour: switch them off to look.
     page.get_by_text("Show", exact=True).click()
@@ -306,8 +311,8 @@ def test_a_second_browser_gets_the_scene_and_leaving_changes_nothing(page, viewe
 
 
 def test_live_view_draws_what_a_loop_publishes(page):
-    from dacoop.controllers import FixedApf
-    from dacoop.env import PursuitEnv
+    from dacoop.control.controllers import FixedApf
+    from dacoop.sim.env import PursuitEnv
     from dacoop.viewer.live import LiveView
 
     view = LiveView(port=0)
@@ -340,7 +345,7 @@ def test_live_view_draws_what_a_loop_publishes(page):
 def test_operator_controls_stop_and_drive_robots_from_the_browser(page):
     """The real-robot loop's e-stop and teleop, clicked and keyed in a browser: each reaches the
     loop as the call it names (here recorded instead of a loop)."""
-    from dacoop.env import PursuitEnv
+    from dacoop.sim.env import PursuitEnv
     from dacoop.viewer.live import LiveView
 
     calls, lock = [], threading.Lock()

@@ -1,7 +1,7 @@
 """Real robots behind the physics interface: `PursuitEnv(backend=RobotBackend(...))`.
 
 The environment drives its backend with `step(velocities, dt_s)` and reads `positions`,
-as it does with the pymunk `dacoop.physics.Physics`; this backend turns each robot's
+as it does with the pymunk `dacoop.sim.physics.Physics`; this backend turns each robot's
 velocity into a heading reference and a speed on the serial link, waits for the next tick
 of the real-time clock, and returns the robots' tracked positions. So the environment,
 observations, controllers and capture rules are the ones of the simulation (style.md,
@@ -33,12 +33,22 @@ from typing import Callable, Iterable, Mapping, Protocol, Sequence
 
 import numpy as np
 
-from dacoop.arena import Arena
-from dacoop.physics import Contacts, Physics
 from dacoop.robots.camera import CameraError, FrameSource
 from dacoop.robots.tags import TagDetector
-from dacoop.robots.tracking import (CameraModel, CameraPose, PoseEstimate, ReferenceTag, RobotTag, Track, Tracker,
-                                    TrackingError, robot_poses, solve_camera_pose)
+from dacoop.robots.tracking import (
+    CameraModel,
+    CameraPose,
+    PoseEstimate,
+    ReferenceTag,
+    RobotTag,
+    Track,
+    Tracker,
+    TrackingError,
+    robot_poses,
+    solve_camera_pose,
+)
+from dacoop.sim.arena import Arena
+from dacoop.sim.physics import Contacts, Physics
 
 TAG_LOST = "tag lost"
 OUTSIDE = "outside the safe area"

@@ -21,7 +21,7 @@ import tempfile
 from pathlib import Path
 
 from dacoop import arguments
-from dacoop.controllers import add_controller_arguments, spec_from_args
+from dacoop.control.controllers import add_controller_arguments, spec_from_args
 from dacoop.files import read_user_text
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
@@ -267,7 +267,7 @@ def run_calibrate(args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """`python -m dacoop.robots.cli {robots,tags,calibrate} ...`"""
-    from dacoop.arena import ArenaError
+    from dacoop.sim.arena import ArenaError
 
     parser = argparse.ArgumentParser(prog="python -m dacoop.robots.cli", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)

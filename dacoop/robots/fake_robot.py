@@ -35,7 +35,6 @@ import tty
 from dataclasses import dataclass, replace
 from typing import Iterable
 
-from dacoop.geometry import wrap_angle
 from dacoop.robots.protocol import (
     BROADCAST_ID,
     TELEMETRY_HZ,
@@ -55,6 +54,7 @@ from dacoop.robots.protocol import (
     encode,
     seq_newer,
 )
+from dacoop.sim.geometry import wrap_angle
 
 
 @dataclass(frozen=True)

@@ -1,9 +1,9 @@
 """Lab description files: the arena, cameras, reference tags, robots and safety limits of a lab.
 
-A lab file is JSON, validated as strictly as arena files (`dacoop.arena`): unknown keys,
+A lab file is JSON, validated as strictly as arena files (`dacoop.sim.arena`): unknown keys,
 wrong types and inconsistent values are errors, and loading raises only `LabError`, one
 line per problem, `file: field.path[i]: reason`. The arena it names is loaded with
-`dacoop.arena.load_arena` (a shipped name such as "training", or a path relative to the
+`dacoop.sim.arena.load_arena` (a shipped name such as "training", or a path relative to the
 lab file). docs/robots.md describes every field; labs/example-lab.json (two real cameras,
 three pursuers and a real evader) and labs/simulated-lab.json (synthetic cameras, a
 simulated evader; what `dacoop robots --simulate` runs by default) ship with dacoop.
@@ -25,9 +25,17 @@ from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, model_validator
 
-from dacoop.arena import (MAX_COORDINATE_M, ROBOT_RADIUS_M, Arena, ArenaError, GeometryProblems, ShippedFiles,
-                          load_arena, validation_problems)
 from dacoop.files import UserFileError, read_user_file
+from dacoop.sim.arena import (
+    MAX_COORDINATE_M,
+    ROBOT_RADIUS_M,
+    Arena,
+    ArenaError,
+    GeometryProblems,
+    ShippedFiles,
+    load_arena,
+    validation_problems,
+)
 
 if TYPE_CHECKING:
     from dacoop.robots.tracking import CameraModel, ReferenceTag, RobotTag

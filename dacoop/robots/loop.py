@@ -40,14 +40,14 @@ from typing import Callable, Iterator, Mapping, Sequence, TextIO
 
 import numpy as np
 
-from dacoop.controllers import ControllerSpec
-from dacoop.endgame import EndgameParams
-from dacoop.env import EVADER, PursuitEnv
-from dacoop.params import WorldParams
+from dacoop.control.controllers import ControllerSpec
+from dacoop.control.endgame import EndgameParams
+from dacoop.control.shield import ShieldParams
 from dacoop.robots.backend import CameraFeed, RobotBackend, SafetyLimits, link_counters, link_ports
 from dacoop.robots.camera import Frame, FrameSource, open_device, open_source, open_stream
 from dacoop.robots.lab import SYNTHETIC, Lab
-from dacoop.shield import ShieldParams
+from dacoop.sim.env import EVADER, PursuitEnv
+from dacoop.sim.params import WorldParams
 
 TELEOP_HOLD_S = 0.5
 VIEWER_LOST_S = 1.0

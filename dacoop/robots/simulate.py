@@ -43,9 +43,8 @@ from typing import Callable, Mapping, Sequence, TextIO
 
 import numpy as np
 
-from dacoop.controllers import ControllerSpec
+from dacoop.control.controllers import ControllerSpec
 from dacoop.files import read_user_text
-from dacoop.geometry import wrap_angle
 from dacoop.robots.camera import CameraError, Frame, FrameSource
 from dacoop.robots.fake_robot import FakeRobot, FakeRobotServer, Pose
 from dacoop.robots.lab import SYNTHETIC, Lab, lab_file, load_lab, parse_lab
@@ -53,6 +52,7 @@ from dacoop.robots.loop import Session, open_session, run_session
 from dacoop.robots.protocol import RobotState
 from dacoop.robots.synthetic import RobotPose, Scene, SyntheticCamera, render_frame
 from dacoop.robots.tracking import CameraPose, PoseEstimate
+from dacoop.sim.geometry import wrap_angle
 
 FAULT_KINDS = ("noise", "drop-port", "camera-stop", "lost-tag")
 DEFAULT_FAULT_START_S = 3.0

@@ -33,8 +33,8 @@ from typing import Iterable, Sequence
 import cv2
 import numpy as np
 
-from dacoop.geometry import angle_of, rotate90, unit, wrap_angle
 from dacoop.robots.tags import Detection
+from dacoop.sim.geometry import angle_of, rotate90, unit, wrap_angle
 
 _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-8)
 MAX_SIZE_ERROR = 0.25

@@ -12,10 +12,10 @@ file (`ArenaWatcher`), and it counts each finished episode (teleop episodes apar
 it when recording. Episodes play back to back: after one ends the view holds for
 `ViewerConfig.end_pause_s`, then the next starts with the next seed.
 
-    >>> viewer = Viewer(ViewerConfig(port=8080)).start()
-    >>> print(viewer.url)   # open it in a browser
-    >>> viewer.commands.put(("pause",))
-    >>> viewer.close()
+    viewer = Viewer(ViewerConfig(port=8080)).start()
+    print(viewer.url)   # open it in a browser
+    viewer.commands.put(("pause",))
+    viewer.close()
 """
 
 from __future__ import annotations
@@ -31,9 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
-from dacoop.arena import Arena, ArenaError, load_arena, shipped_arenas
-from dacoop.controllers import ControllerSpec
-from dacoop.env import EVADER, PursuitEnv
+from dacoop.control.controllers import ControllerSpec
+from dacoop.sim.arena import Arena, ArenaError, load_arena, shipped_arenas
+from dacoop.sim.env import EVADER, PursuitEnv
 from dacoop.viewer.live import Renderer, make_server, server_url, stop_server
 from dacoop.viewer.panel import WatchedEpisodes
 from dacoop.viewer.recording import Recording, save_episode
@@ -328,7 +328,7 @@ class Viewer:
             return None  # a heading policy's 24 values are no (eta, lambda) grid
         q = getattr(self.controller, "last_q_values", None)
         if q is None:
-            q = getattr(self.controller, "q_values", None)  # dacoop.policy.PolicyController's name for them
+            q = getattr(self.controller, "q_values", None)  # dacoop.control.policy.PolicyController's name for them
         return None if q is None else np.array(q, dtype=float)
 
     def _publish(self) -> None:

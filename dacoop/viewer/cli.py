@@ -14,7 +14,7 @@ import time
 from pathlib import Path
 
 from dacoop import arguments
-from dacoop.controllers import add_controller_arguments, controller_spec
+from dacoop.control.controllers import add_controller_arguments, controller_spec
 from dacoop.viewer.settings import CONTROLLERS, D3QN_POLICY, SPEEDS, ViewerConfig
 
 

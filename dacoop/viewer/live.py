@@ -31,7 +31,7 @@ import traceback
 
 import viser
 
-from dacoop.env import Snapshot
+from dacoop.sim.env import Snapshot
 from dacoop.viewer.panel import q_grid_html, status_markdown
 from dacoop.viewer.scene import CAMERA_FOV_RAD, LAYERS, Frame, SceneView, top_down_camera
 from dacoop.viewer.teleop import HOTKEYS, TURN_STEP_RAD

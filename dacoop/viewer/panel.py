@@ -11,9 +11,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dacoop.env import Snapshot
-from dacoop.evaluate import EpisodeResult, wilson_interval
-from dacoop.params import ETAS, LAMBDAS
+from dacoop.control.evaluate import EpisodeResult, wilson_interval
+from dacoop.sim.env import Snapshot
+from dacoop.sim.params import ETAS, LAMBDAS
 
 
 def status_markdown(s: Snapshot, heading: str = "") -> str:

@@ -22,10 +22,10 @@ from pathlib import Path
 
 import numpy as np
 
-from dacoop.arena import Arena, parse_arena
-from dacoop.env import Snapshot
 from dacoop.files import UserFileError, check_regular_file, safe_file_name
-from dacoop.params import N_ACTIONS
+from dacoop.sim.arena import Arena, parse_arena
+from dacoop.sim.env import Snapshot
+from dacoop.sim.params import N_ACTIONS
 from dacoop.viewer.live import make_server, set_top_down, stop_server
 from dacoop.viewer.scene import Frame, SceneView
 

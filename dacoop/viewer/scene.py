@@ -23,9 +23,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dacoop.arena import Arena, Circle
-from dacoop.env import EVADER, Snapshot
-from dacoop.params import WorldParams
+from dacoop.sim.arena import Arena, Circle
+from dacoop.sim.env import EVADER, Snapshot
+from dacoop.sim.params import WorldParams
 
 LAYERS = ("sensing", "trails", "labels", "F_a", "F_r", "F_in", "F")
 """What the "Show" checkboxes switch on and off."""

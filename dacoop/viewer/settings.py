@@ -14,9 +14,9 @@ CONTROLLERS = {"policy": "learned policy (DACOOP)", "apf": "fixed APF", "modifie
                "d3qn": "D3QN baseline"}
 """Controller keys (the --controller choices) and their names in the browser."""
 DEFAULT_POLICY = "default"
-"""Checkpoint of the shipped DACOOP policy, as `dacoop.controllers.ControllerSpec` names it."""
+"""Checkpoint of the shipped DACOOP policy, as `dacoop.control.controllers.ControllerSpec` names it."""
 D3QN_POLICY = "d3qn"
-"""Checkpoint of the shipped D3QN baseline (24 headings), as `dacoop.policy` names it."""
+"""Checkpoint of the shipped D3QN baseline (24 headings), as `dacoop.control.policy` names it."""
 
 
 @dataclass(frozen=True)
@@ -34,10 +34,10 @@ class ViewerConfig:
     policy: str = DEFAULT_POLICY
     d3qn_policy: str = D3QN_POLICY
     shield: bool = False
-    """Learned policies act through the safety shield (dacoop.shield)."""
+    """Learned policies act through the safety shield (dacoop.control.shield)."""
     endgame: bool = False
     """Learned policies plan the way onto the capture ring once the evader stands still
-    (dacoop.endgame; through the shield, whether or not `shield` is set)."""
+    (dacoop.control.endgame; through the shield, whether or not `shield` is set)."""
     seed: int = 0
     speed: str = "1x"
     record_dir: str | None = None

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dacoop.geometry import norm, normalize
+from dacoop.sim.geometry import norm, normalize
 
 TURN_STEP_RAD = math.radians(15.0)
 """One key press (or one key auto-repeat) turns the agent this much."""

@@ -14,7 +14,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from dacoop.arena import ARENAS, Arena, ArenaError, load_arena, shipped_arenas
+from dacoop.sim.arena import ARENAS, Arena, ArenaError, load_arena, shipped_arenas
 
 POLL_INTERVAL_S = 0.5
 
@@ -22,7 +22,7 @@ POLL_INTERVAL_S = 0.5
 def arena_file(source: str | os.PathLike) -> Path | None:
     """The file behind an arena source: a shipped name's JSON in arenas/, or the path itself."""
     if isinstance(source, str) and source in shipped_arenas():
-        # dacoop.arena resolves names this way; a shipped arena inside a zip has no file to watch.
+        # dacoop.sim.arena resolves names this way; a shipped arena inside a zip has no file to watch.
         file = ARENAS.file(source)
         return file if file.is_file() else None
     return Path(source)

@@ -17,7 +17,7 @@ them as they are (``apf_step`` is ``decide`` between arrays).
 Example: one pursuer heading +y, evader straight ahead, wall 0.5 m to its left, eta = 0.15::
 
     >>> import numpy as np
-    >>> from dacoop.params import ApfParams
+    >>> from dacoop.sim.params import ApfParams
     >>> r = apf_step(np.array([[1.0, 1.0]]), np.array([[0.0, 1.0]]), np.array([1.0, 3.0]),
     ...              np.array([[0.5, 1.0]]), np.array([0.15]), np.array([0.5]), ApfParams())
     >>> r.F_r.round(4).tolist(), bool(r.wall_following[0])
@@ -31,8 +31,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from dacoop.geometry import as_complex, as_planar
-from dacoop.params import ApfParams
+from dacoop.sim.geometry import as_complex, as_planar
+from dacoop.sim.params import ApfParams
 
 MIN_SURFACE_GAP_M = 1e-3
 """Floor on the gaps the laws divide by: the surface distance ``d - radius`` of the obstacle law

@@ -10,7 +10,7 @@ forth by the solver (engineering notes: without it a robot sinks about 65 mm int
 Pursuers collide with obstacles and with each other; the evader collides with obstacles
 only (capture is an exact distance test in the environment, not a contact).
 
->>> from dacoop.arena import load_arena
+>>> from dacoop.sim.arena import load_arena
 >>> world = Physics(load_arena("training"), n_pursuers=3)
 >>> world.reset(np.array([[0.5, 0.5], [0.9, 0.5], [1.3, 0.5]]), np.array([1.8, 4.5]))
 >>> contacts = world.step(np.array([[0.0, 0.3], [0.0, 0.3], [0.0, 0.3], [0.4, 0.0]]), 0.1)
@@ -28,7 +28,7 @@ import numpy as np
 import pymunk
 from pymunk._chipmunk import ffi, lib
 
-from dacoop.arena import Arena
+from dacoop.sim.arena import Arena
 
 OBSTACLE = 0b001
 PURSUER = 0b010

@@ -1,10 +1,10 @@
 """The D3QN update (spec section 7): double DQN targets, importance-weighted squared TD loss,
 Adam, and a target network copied every target_every updates.
 
-    >>> learner = D3QNLearner()
-    >>> indices, batch, weights = replay.sample(128, beta, rng)
-    >>> td_errors, loss = learner.update(batch, weights)
-    >>> replay.update_priorities(indices, td_errors)
+    learner = D3QNLearner()
+    indices, batch, weights = replay.sample(128, beta, rng)
+    td_errors, loss = learner.update(batch, weights)
+    replay.update_priorities(indices, td_errors)
 
 Speed. A batch of 128 is small enough that per-call overhead, not arithmetic, dominates
 a CPU update, so the update is written out by hand rather than through autograd: each
@@ -30,9 +30,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from dacoop.observation import N_LOCAL, SLOT_SIZE
-from dacoop.policy import HEAD_HIDDEN, QNetwork, dueling_combine, teammate_count
-from dacoop.replay import Batch
+from dacoop.control.policy import HEAD_HIDDEN, QNetwork, dueling_combine, teammate_count
+from dacoop.learning.replay import Batch
+from dacoop.sim.observation import N_LOCAL, SLOT_SIZE
 
 ADAM_BETAS = (0.9, 0.999)
 ADAM_EPS = 1e-8

@@ -11,7 +11,7 @@ Owns the evader's state record and its step function. Each step:
 5. slipping between the two closest pursuers when both are within 0.5 m and slow to react.
 
 What the caller does: it finds the evader's nearest obstacle sample points (the release's 10,
-dacoop.obstacle_points; spec section 1, "Obstacle points"), and it stops
+dacoop.sim.obstacle_points; spec section 1, "Obstacle points"), and it stops
 calling ``evader_step`` (or ignores its velocity) once any pursuer has captured the evader: the
 evader then stands still. The release's extra freeze within 0.03 m of an obstacle point (a guard
 for walls without thickness) is left out: with solid walls the evader's centre stays at least a
@@ -37,10 +37,10 @@ times faster than numpy.
 Example, two pursuers behind the evader, far from walls::
 
     >>> import numpy as np
-    >>> from dacoop.params import EvaderParams
+    >>> from dacoop.sim.params import EvaderParams
     >>> v, state, decision = evader_step(
     ...     np.array([1.8, 2.5]), EvaderState.initial(), np.array([[1.5, 2.0], [2.1, 2.0]]),
-    ...     np.array([0.0, 2.5]), EvaderParams(), np.random.default_rng(0))
+    ...     [(0.0, 2.5)], EvaderParams(), np.random.default_rng(0))
     >>> decision.mode, v.round(3).tolist()
     ('flee', [0.0, 0.4])
 """
@@ -53,8 +53,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from dacoop.forces import repulsion_gain
-from dacoop.params import EvaderParams
+from dacoop.sim.forces import repulsion_gain
+from dacoop.sim.params import EvaderParams
 
 Vec = tuple[float, float]
 

@@ -2,7 +2,7 @@
 
 A controller plays one step of an environment: ``controller.step(env, obs, overrides)``
 returns what ``env.step`` returns. The APF controllers call ``env.step_parameters`` with
-their (eta, lambda); learned policies (``dacoop.policy``) call ``env.step`` with action
+their (eta, lambda); learned policies (``dacoop.control.policy``) call ``env.step`` with action
 indices. Controllers are described by a small picklable ``ControllerSpec`` so evaluation
 workers and the viewer can build them.
 
@@ -21,11 +21,11 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from dacoop.arguments import non_negative
-from dacoop.endgame import EndgameParams
-from dacoop.shield import ShieldParams
+from dacoop.control.endgame import EndgameParams
+from dacoop.control.shield import ShieldParams
 
 if TYPE_CHECKING:  # (annotations only: the CLI imports this module to build its parser)
-    from dacoop.env import PursuitEnv
+    from dacoop.sim.env import PursuitEnv
 
 CONTROLLERS = ("apf", "modified-apf", "policy")
 DEFAULT_PARAMETERS = {"apf": (0.15, 0.5), "modified-apf": (0.15, 0.25)}
@@ -59,8 +59,8 @@ class ModifiedApf:
 @dataclass(frozen=True)
 class ControllerSpec:
     """What to build: kind "apf" or "modified-apf" with eta and lam, or "policy" with a
-    checkpoint, and for a policy optionally the safety shield (dacoop.shield) and the endgame
-    planner (dacoop.endgame, which acts through the shield)."""
+    checkpoint, and for a policy optionally the safety shield (dacoop.control.shield) and the endgame
+    planner (dacoop.control.endgame, which acts through the shield)."""
 
     kind: str = "apf"
     eta: float = 0.15
@@ -84,7 +84,7 @@ class ControllerSpec:
         if self.kind == "modified-apf":
             return ModifiedApf(self.eta, self.lam)
         if self.kind == "policy":
-            from dacoop.policy import PolicyController, load_policy
+            from dacoop.control.policy import PolicyController, load_policy
 
             return PolicyController(load_policy(self.policy), shield if self.shield or self.endgame else None,
                                     endgame if self.endgame else None)
@@ -100,7 +100,7 @@ class ControllerSpec:
         """The environment action space this controller needs."""
         if self.kind != "policy":
             return "dacoop"
-        from dacoop.policy import load_policy
+        from dacoop.control.policy import load_policy
 
         return load_policy(self.policy).metadata.action_space
 
@@ -126,8 +126,8 @@ def add_controller_arguments(parser, default: str | None, default_help: str) -> 
     parser.add_argument("--eta", type=non_negative, help=f"APF obstacle gain eta (default: {eta})")
     parser.add_argument("--lambda", dest="lam", type=non_negative, help=f"APF teammate parameter lambda in m (default: {lam})")
     parser.add_argument("--shield", action="store_true",
-                        help="a learned policy takes its best action that is safe one step ahead (dacoop.shield; "
+                        help="a learned policy takes its best action that is safe one step ahead (dacoop.control.shield; "
                              "not part of DACOOP)")
     parser.add_argument("--endgame", action="store_true",
                         help="once the evader stands still, the pursuers still hunting follow a planned way onto "
-                             "the capture ring (dacoop.endgame; acts through the shield; not part of DACOOP)")
+                             "the capture ring (dacoop.control.endgame; acts through the shield; not part of DACOOP)")

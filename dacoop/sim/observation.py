@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 
-from dacoop.geometry import as_complex
+from dacoop.sim.geometry import as_complex
 
 LAYOUT_VERSION = "dacoop-obs-v1"
 N_LOCAL = 5
@@ -61,7 +61,7 @@ def observe_complex(
     (the environment's own state, so no arrays are built on the way in)."""
     captured = 1.0 if any_captured else 0.0
     # One pursuer at a time on Python complex numbers: for a handful of pursuers this is half
-    # the cost of the same on arrays (see dacoop.forces). The bearing of v seen from heading h
+    # the cost of the same on arrays (see dacoop.sim.forces). The bearing of v seen from heading h
     # is the angle of v h*.
     rows = []
     for i, (z, h) in enumerate(zip(zs, hs)):

@@ -17,9 +17,9 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from dacoop.controllers import ControllerSpec
-from dacoop.env import PursuitEnv
-from dacoop.params import WorldParams
+from dacoop.control.controllers import ControllerSpec
+from dacoop.sim.env import PursuitEnv
+from dacoop.sim.params import WorldParams
 
 _DT_S = WorldParams().dt_s
 

@@ -19,14 +19,14 @@ or sliding up and down a wall. On a grid of ``cell_m`` cells the endgame
    their policy's actions for the few steps until it is complete);
 4. heads each hunting pursuer towards the lowest point of that field around it
    (``descent_heading``). The shield checks these headings one step ahead like any other
-   (``dacoop.shield``, ``wanted``), against walls, obstacles and the moving teammates.
+   (``dacoop.control.shield``, ``wanted``), against walls, obstacles and the moving teammates.
 
 The plan is made again whenever a pursuer captures. Where no spot is free (an evader in a
 corner, with the first captor across the diagonal, leaves none) the pursuers keep their
 policy's actions.
 
-    >>> planner = EndgamePlanner()
-    >>> wanted = planner.headings(env.lookahead(), env.arena.size_m, env.obstacle_clearance)
+    planner = EndgamePlanner()
+    wanted = planner.headings(env.lookahead(), env.arena.size_m, env.obstacle_clearance)
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dacoop.shield import Clearance, Lookahead
+from dacoop.sim.lookahead import Clearance, Lookahead
 
 GRID_CELLS_PER_STEP = 4000
 """Cells of the clearance grid filled in per step before the first capture (about 8 ms)."""

@@ -15,7 +15,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from dacoop.params import RewardParams
+from dacoop.sim.params import RewardParams
 
 TERMS = ("capture", "turn", "obstacle", "teammate", "potential", "approach")
 

@@ -7,7 +7,7 @@ averages its repulsion over its 10 nearest. With the outer walls sampled 51 mm a
 average is much weaker than the nearest point's law, so the release's evader lets itself be
 pressed against the walls; the authors' checkpoint was trained against that evader.
 
-The physics stays solid (dacoop.physics): only what the robots *sense* comes from here.
+The physics stays solid (dacoop.sim.physics): only what the robots *sense* comes from here.
 
 `NearestPoints` answers the queries fast and exactly. The samples come in runs, each a line
 of equally spaced points (a box's edge, a polygon's edge) or a circle of them; the nearest k
@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dacoop.arena import Arena
+from dacoop.sim.arena import Arena
 
 WALL_STEP_M = 0.051
 """Sample spacing along the four outer walls (the release's `generate_boundary(..., 51)`, mm)."""

@@ -23,8 +23,8 @@ try:
 except ImportError as e:  # pragma: no cover - depends on the installation
     raise ImportError("the PettingZoo adapter needs: pip install 'dacoop[pettingzoo]'") from e
 
-from dacoop.env import PursuitEnv
-from dacoop.params import N_ACTIONS
+from dacoop.sim.env import PursuitEnv
+from dacoop.sim.params import N_ACTIONS
 
 
 class PursuitParallelEnv(ParallelEnv):

@@ -22,17 +22,19 @@ keeps its way, where both would swerve had each been checked against the other's
 move. In training (``dacoop train --shield``) the exploring actions take the greedy ones'
 place, and the replay stores the actions taken.
 
-    >>> result = shield_actions(q_values, env.lookahead(), env.obstacle_clearance)
-    >>> env.step(result.actions, corrections=result.corrections)
+    result = shield_actions(q_values, env.lookahead(), env.obstacle_clearance)
+    env.step(result.actions, corrections=result.corrections)
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
+
+from dacoop.sim.lookahead import Clearance, Lookahead
 
 
 @dataclass(frozen=True)
@@ -49,23 +51,6 @@ class ShieldParams:
             raise ValueError(f"fan must be at least 1, got {self.fan}")
 
 
-class Lookahead(NamedTuple):
-    """What one step would do: the state a shield needs (``PursuitEnv.lookahead``). Points are
-    complex x + iy in metres."""
-
-    positions: np.ndarray
-    """(N,) the pursuers now."""
-    headings: np.ndarray
-    """(A, N) the unit heading that action a would give pursuer i."""
-    active: np.ndarray
-    """(N,) bool: still hunting (a captured pursuer stays where it is)."""
-    step_m: float
-    """How far a hunting pursuer moves in one step."""
-    evader: complex
-    capture_distance_m: float
-    robot_radius_m: float
-
-
 class ShieldResult(NamedTuple):
     actions: np.ndarray
     """(N,) the actions to take."""
@@ -73,10 +58,6 @@ class ShieldResult(NamedTuple):
     """Headings that replace the field's, for pursuers with no safe action (``env.step(corrections=...)``)."""
     shielded: np.ndarray
     """(N,) bool: the pursuer did not take its greedy action."""
-
-
-Clearance = Callable[[np.ndarray], np.ndarray]
-"""Surface clearance (m) from complex points (M,) to the nearest wall or obstacle."""
 
 
 def _gaps(points: np.ndarray, i: int, mates: np.ndarray, look: Lookahead, clearance: Clearance) -> np.ndarray:
@@ -99,7 +80,7 @@ def shield_actions(q_values: np.ndarray, look: Lookahead, clearance: Clearance,
 
     nominal: the actions the pursuers would take without the shield, in place of the greedy
     ones (training's exploring actions); they stand where they are safe.
-    wanted: unit headings that a planner (dacoop.endgame) wants for some pursuers in place of
+    wanted: unit headings that a planner (dacoop.control.endgame) wants for some pursuers in place of
     their actions; such a pursuer takes the safe fan heading nearest its wanted one (a
     correction, and the wanted one itself when it is safe).
     """

@@ -19,16 +19,7 @@ since a team's observations are as wide as it is; each update draws its batch fr
 them, in proportion to what they hold), or in several arenas (``TrainConfig.train_arenas``,
 one per environment in the same way, with one replay, since the observations are alike).
 
-A run folder holds ``config.json`` (everything needed to rerun it), ``metrics.jsonl`` (one
-line per episode, plus one per evaluation; the same as TensorBoard scalars in ``tensorboard/``
-when TensorBoard is installed), ``checkpoints/epNNNNNN.pt`` (policy files every
-``checkpoint_every`` episodes, each evaluated greedily as training goes), ``best.pt``,
-``progress.png`` (redrawn at each checkpoint) and ``state/`` (what ``--resume`` needs).
-The resume state is saved every ``state_every`` episodes at a point where no episode is in
-flight (environments that finish wait for the others), into files of its own that
-``state/loop.json``, written last, names; so a resumed run continues exactly as the
-uninterrupted one would have, and a kill at any moment, even while saving, loses the
-episodes since the last save, never the run.
+The run folder's files and their format are in ``dacoop.learning.runs``.
 """
 
 from __future__ import annotations
@@ -39,121 +30,22 @@ import math
 import time
 import warnings
 from collections import deque
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 from tqdm import tqdm
 
-from dacoop.env import PursuitEnv
-from dacoop.evaluate import OUTCOMES, EnvSpec, EpisodeResult, EvalResult, episode_seed, play_episode
-from dacoop.learner import D3QNLearner
-from dacoop.policy import (
-    Policy, PolicyController, PolicyMetadata, epsilon_greedy, load_policy, save_checkpoint,
-)
-from dacoop.files import MAX_FILE_BYTES, UserFileError, atomic_file, check_regular_file, inside, read_user_text
-from dacoop.replay import PrioritizedReplay
-from dacoop.shield import ShieldParams, shield_actions
-
+from dacoop.control.evaluate import OUTCOMES, EnvSpec, EpisodeResult, EvalResult, episode_seed, play_episode
+from dacoop.control.policy import Policy, PolicyController, PolicyMetadata, epsilon_greedy, load_policy, save_checkpoint
+from dacoop.control.shield import ShieldParams, shield_actions
+from dacoop.files import atomic_file, check_regular_file
+from dacoop.learning.learner import D3QNLearner
+from dacoop.learning.replay import PrioritizedReplay
+from dacoop.learning.runs import Recipe, TrainConfig, load_config, read_metrics, saved_state, state_files
+from dacoop.sim.env import PursuitEnv
 
 ACT_REFRESH_UPDATES = 20
-
-
-@dataclass(frozen=True)
-class Recipe:
-    """Learner settings; every field is saved in the run's config.json."""
-
-    name: str
-    episodes: int
-    """Training episodes in all."""
-    n_envs: int
-    """Environments stepped together (one forward pass for all their pursuers)."""
-    replay_capacity: int
-    learning_starts: int
-    """Transitions in the replay before the first update."""
-    updates_per_episode: int
-    """Updates after each finished episode (the paper's schedule); 0 to use updates_per_step."""
-    updates_per_step: float
-    """Updates after each step of all environments together (may be fractional)."""
-    n_step: int
-    epsilon_decay_episodes: int
-    epsilon_start: float = 1.0
-    epsilon_end: float = 0.01
-    batch_size: int = 128
-    lr: float = 3e-4
-    lr_end: float | None = None
-    """If set, the learning rate goes linearly from lr to this over the training episodes
-    (to settle a policy that swings from checkpoint to checkpoint); None: lr throughout."""
-    gamma: float = 0.99
-    target_every: int = 200
-    alpha: float = 0.6
-    beta_start: float = 0.4
-    beta_end: float = 1.0
-    reward_clip: float = 10.0
-    """Rewards are divided by the running std of all rewards seen and clipped to +-this."""
-
-
-RECIPES = {
-    "paper": Recipe("paper", episodes=8000, n_envs=1, replay_capacity=1_000_000, learning_starts=1_000_000,
-                    updates_per_episode=1000, updates_per_step=0.0, n_step=1, epsilon_decay_episodes=4000),
-    "fast": Recipe("fast", episodes=6000, n_envs=4, replay_capacity=300_000, learning_starts=20_000,
-                   updates_per_episode=0, updates_per_step=1.0, n_step=3, epsilon_decay_episodes=1500,
-                   epsilon_end=0.02),
-}
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    out: str
-    arena: str = "training"
-    n_pursuers: int = 3
-    action_space: str = "dacoop"
-    seed: int = 0
-    recipe: Recipe = RECIPES["fast"]
-    checkpoint_every: int = 500
-    state_every: int = 100
-    eval_episodes: int = 100
-    """Greedy evaluation episodes for each checkpoint (seed 1_000_000 + seed: not trained on)."""
-    teams: tuple[int, ...] = ()
-    """Team sizes for a policy meant for several: environment e has teams[e % len(teams)]
-    pursuers, and each size has its own replay (its observations are as wide as its team).
-    Empty: every environment has n_pursuers. Checkpoints are evaluated with n_pursuers."""
-    train_arenas: tuple[str, ...] = ()
-    """Arenas to train in: environment e plays train_arenas[e % len(train_arenas)]. Empty: every
-    environment plays ``arena``. Checkpoints are evaluated in ``arena`` either way."""
-    init: str | None = None
-    """A policy file (or shipped name) whose weights start both networks, to fine-tune it;
-    None: fresh weights."""
-    shield: bool = False
-    """Act through the safety shield (dacoop.shield), exploring actions included, and evaluate
-    the checkpoints with it; the replay stores the actions taken."""
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
-
-    @classmethod
-    def from_dict(cls, data: dict) -> TrainConfig:
-        return cls(**{**data, "recipe": Recipe(**data["recipe"]), "teams": tuple(data.get("teams", ())),
-                      "train_arenas": tuple(data.get("train_arenas", ()))})
-
-    def team_sizes(self) -> tuple[int, ...]:
-        """The environments' team sizes, one per environment."""
-        sizes = self.teams or (self.n_pursuers,)
-        return self._in_turn(sizes, f"teams: {len(sizes)} team sizes")
-
-    def env_arenas(self) -> tuple[str, ...]:
-        """The environments' arenas, one per environment."""
-        arenas = self.train_arenas or (self.arena,)
-        return self._in_turn(arenas, f"train_arenas: {len(arenas)} arenas")
-
-    def _in_turn(self, values: tuple, what: str) -> tuple:
-        """values handed to the recipe's environments in turn; what names them in the error."""
-        n_envs = self.recipe.n_envs
-        if len(values) > n_envs:
-            raise ValueError(f"{what}, but the {self.recipe.name} recipe steps only "
-                             f"{n_envs} environment{'s' * (n_envs != 1)}")
-        return tuple(values[e % len(values)] for e in range(n_envs))
 
 
 class RunningStd:
@@ -272,21 +164,13 @@ class _State:
         self.prior_episodes = field("prior_episodes", int, 0)  # (absent from states saved before it)
 
 
-def _state_files(episodes: int | None, widths: list[int]) -> dict:
-    """The names of one resume state's files (episodes None: as states were saved before they
-    carried the episode count, with one learner.pt and replay.npz for good)."""
-    tag = "" if episodes is None else f"-ep{episodes:06d}"
-    replays = {str(w): f"replay{'' if len(widths) == 1 else f'-{w}'}{tag}.npz" for w in widths}
-    return {"learner": f"learner{tag}.pt", "replays": replays}
-
-
 def _save_state(run: Path, state: _State, learner: D3QNLearner, replays: dict[int, PrioritizedReplay]) -> None:
     # Each save writes files of its own and loop.json, written last, names them; the last
     # save's files go only once it is in place. So a kill at any moment leaves one whole
     # state, never the replay of one save with the weights of another.
     folder = run / "state"
     folder.mkdir(exist_ok=True)
-    files = _state_files(state.episodes, list(replays))
+    files = state_files(state.episodes, list(replays))
     for width, replay in replays.items():
         replay.save(folder / files["replays"][str(width)])
     with atomic_file(folder / files["learner"]) as f:
@@ -297,30 +181,6 @@ def _save_state(run: Path, state: _State, learner: D3QNLearner, replays: dict[in
     for path in folder.iterdir():
         if path.name not in keep:
             path.unlink()
-
-
-def saved_state(run: str | Path, widths: list[int] | None = None) -> tuple[dict, Path, dict[int, Path]]:
-    """A run's resume state: its counters (loop.json), its learner file and its replay files
-    by observation width (widths: the run's, needed only for a state saved before states
-    named their files). The files loop.json names must lie in the state folder: a run folder
-    from elsewhere must not make a resume read any other file on disk."""
-    folder = Path(run) / "state"
-    path = folder / "loop.json"
-    try:
-        loop = json.loads(read_user_text(path))
-        files = loop.get("files") or _state_files(None, widths or [])
-        named = [("learner", files["learner"])] + [(f"replays.{w}", name) for w, name in files["replays"].items()]
-        replays = {int(w): name for w, name in files["replays"].items()}
-    except UserFileError:
-        raise
-    except (ValueError, TypeError, KeyError, AttributeError) as error:
-        raise ValueError(f"{path}: not a resume state ({type(error).__name__}: {error})") from None
-    for field, name in named:
-        try:
-            inside(folder, name)
-        except (TypeError, ValueError):
-            raise ValueError(f"{path}: files.{field} is {name!r}, not a file inside {folder}") from None
-    return loop, inside(folder, files["learner"]), {w: inside(folder, name) for w, name in replays.items()}
 
 
 def _load_state(run: Path, widths: list[int], state: _State, learner: D3QNLearner) -> dict[int, PrioritizedReplay]:
@@ -528,19 +388,6 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
     return run
 
 
-def load_config(run: str | Path) -> TrainConfig:
-    """The configuration saved in a run folder."""
-    path = Path(run) / "config.json"
-    if not path.is_file():
-        raise ValueError(f"{run}: not a run folder (it has no config.json)")
-    try:
-        return TrainConfig.from_dict(json.loads(read_user_text(path)))
-    except UserFileError:
-        raise
-    except (ValueError, TypeError, KeyError, AttributeError) as e:  # broken JSON, missing or unknown fields
-        raise ValueError(f"{path}: not a run configuration ({type(e).__name__}: {e})") from None
-
-
 def _check_overrides(recipe: Recipe) -> None:
     """The recipe fields `dacoop train` lets a user set, checked with the field named."""
     if recipe.episodes < 1:
@@ -591,7 +438,7 @@ def _checkpoint(run: Path, config: TrainConfig, policy: Policy, state: _State, m
 
 def _plot_progress(run: Path, config: TrainConfig) -> None:
     """RUN/progress.png, redrawn at each checkpoint; a figure that fails warns and training goes on."""
-    from dacoop.report import run_progress
+    from dacoop.learning.report import run_progress
 
     title = (f"{run.name}: recipe {config.recipe.name}, seed {config.seed}, {config.action_space} actions, "
              f"arena {config.arena}, {config.n_pursuers} pursuers")
@@ -599,17 +446,6 @@ def _plot_progress(run: Path, config: TrainConfig) -> None:
         run_progress(run, title, run / "progress.png")
     except Exception as error:  # a figure is worth less than the run
         warnings.warn(f"{run / 'progress.png'}: not drawn ({type(error).__name__}: {error})", stacklevel=2)
-
-
-METRICS_MAX_BYTES = 64 * MAX_FILE_BYTES
-"""A run's metrics.jsonl grows by about 200 bytes an episode: 1 GB is about five million episodes."""
-
-
-def read_metrics(run: str | Path) -> list[dict]:
-    """The entries of a run's metrics.jsonl; a run being written (or killed) may end in half a
-    line, which is left out."""
-    lines = read_user_text(Path(run) / "metrics.jsonl", max_bytes=METRICS_MAX_BYTES).splitlines(keepends=True)
-    return [json.loads(line) for line in lines if line.endswith("\n")]
 
 
 class _Metrics:

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from dacoop.files import read_user_text
-
+from dacoop.learning.runs import load_config, read_metrics
 
 # Spec section 8 (the paper's numbers).
 PAPER_CURVE = {"DACOOP": [16, 35, 75, 87, 89, 92, 94], "D3QN": [8, 17, 47, 78, 88, 93, 93]}
@@ -33,8 +33,6 @@ planner as well (not in the paper: their rows compare with the paper's policy wi
 
 
 def checkpoint_evals(run: Path) -> list[dict]:
-    from dacoop.train import read_metrics
-
     return [entry for entry in read_metrics(run) if "checkpoint" in entry and entry.get("eval")]
 
 
@@ -96,8 +94,6 @@ def rolling_success(successes: list[bool], window: int) -> np.ndarray:
 def run_progress(run: Path, title: str, out: Path, window: int = 100) -> None:
     """One run as it trains: the success of its last `window` training episodes, and each
     checkpoint's greedy success, collisions and time-outs (from its metrics.jsonl)."""
-    from dacoop.train import read_metrics
-
     played = [e for e in read_metrics(run) if "outcome" in e]
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(9, 4))
@@ -133,7 +129,9 @@ def bars(groups: list[str], series: dict[str, list[float | None]], title: str, o
 def arena_map(arena, points: dict[str, np.ndarray], title: str, out: Path) -> None:
     """The arena from above (walls, obstacles, spawn regions) with sets of points, (K, 2) each,
     in metres, one colour per set (e.g. where pursuers collided, by what they hit)."""
-    from matplotlib.patches import Circle as Disc, Polygon as Outline, Rectangle
+    from matplotlib.patches import Circle as Disc
+    from matplotlib.patches import Polygon as Outline
+    from matplotlib.patches import Rectangle
 
     plt = _pyplot()
     width, height = arena.size_m
@@ -209,8 +207,6 @@ def _labelled_run(text: str) -> tuple[str, Path]:
 
 
 def report(args: argparse.Namespace) -> int:
-    from dacoop.train import load_config
-
     runs = dict(args.runs)
     configs = {label: load_config(run) for label, run in runs.items()}  # before anything is written
     out = Path(args.out)

@@ -12,10 +12,10 @@ The priority sums live in a 32-ary sum tree, one flat array per level, whose top
 whole batch at once, level by level (a million transitions: a top of 977 nodes, then
 two levels down), so no Python loop runs over transitions.
 
-    >>> replay = PrioritizedReplay(obs_size=9, capacity=1000)
-    >>> replay.add_batch(obs, actions, rewards, next_obs, dones)
-    >>> indices, batch, weights = replay.sample(128, beta=0.4, rng=np.random.default_rng(0))
-    >>> replay.update_priorities(indices, td_errors)
+    replay = PrioritizedReplay(obs_size=9, capacity=1000)
+    replay.add_batch(obs, actions, rewards, next_obs, dones)
+    indices, batch, weights = replay.sample(128, beta=0.4, rng=np.random.default_rng(0))
+    replay.update_priorities(indices, td_errors)
 """
 
 from __future__ import annotations

@@ -1,19 +1,19 @@
 """The shared pursuer Q-network (spec section 7), acting with it, and checkpoints.
 
-QNetwork maps observations (B, 5 + 2k) (dacoop.observation) to Q-values (B, 24). A Policy
+QNetwork maps observations (B, 5 + 2k) (dacoop.sim.observation) to Q-values (B, 24). A Policy
 is a network plus the PolicyMetadata that says what it was trained for; it acts for all
 pursuers in one batched forward pass, by default through a numpy copy of the weights
 (the torch call overhead is several times the arithmetic for a batch of 3).
-PolicyController plays a policy as a pursuer controller (dacoop.controllers' interface).
+PolicyController plays a policy as a pursuer controller (dacoop.control.controllers' interface).
 
 A checkpoint is one torch file {"metadata": plain dict, "network": state dict}, readable
 with torch.load(weights_only=True). Loading checks it against this code's observation
 layout and action table and raises CheckpointMismatch saying what differs. Nothing here
 imports the simulator, so a robot workstation can load a policy without pymunk.
 
-    >>> save_checkpoint("runs/a/ckpt.pt", net, PolicyMetadata.create("dacoop", "a", 3, "dacoop", 8000))
-    >>> policy = load_policy("runs/a/ckpt.pt", expect="dacoop")
-    >>> actions = policy.act(obs)  # obs (N, 9) float32 -> (N,) int64
+    save_checkpoint("runs/a/ckpt.pt", net, PolicyMetadata.create("dacoop", "a", 3, "dacoop", 8000))
+    policy = load_policy("runs/a/ckpt.pt", expect="dacoop")
+    actions = policy.act(obs)  # obs (N, 9) float32 -> (N,) int64
 """
 
 from __future__ import annotations
@@ -32,11 +32,11 @@ import torch
 from torch import nn
 
 from dacoop import __version__
-from dacoop.endgame import EndgameParams, EndgamePlanner
-from dacoop.observation import LAYOUT_VERSION, N_LOCAL, SLOT_SIZE
-from dacoop.params import ACTION_TABLE, N_ACTIONS, heading_table
+from dacoop.control.endgame import EndgameParams, EndgamePlanner
+from dacoop.control.shield import ShieldParams, shield_actions
 from dacoop.files import UserFileError, atomic_file, check_regular_file
-from dacoop.shield import ShieldParams, shield_actions
+from dacoop.sim.observation import LAYOUT_VERSION, N_LOCAL, SLOT_SIZE
+from dacoop.sim.params import ACTION_TABLE, N_ACTIONS, heading_table
 
 TEAMMATE_FEATURES = 128
 HIDDEN = 128
@@ -180,7 +180,7 @@ class PolicyMetadata:
 
     format_version: int
     layout_version: str
-    """The observation layout (dacoop.observation.LAYOUT_VERSION) the network reads."""
+    """The observation layout (dacoop.sim.observation.LAYOUT_VERSION) the network reads."""
     action_space: str
     """"dacoop" (APF parameter pairs) or "heading" (the D3QN baseline)."""
     action_table: tuple[tuple[float, float], ...]
@@ -308,9 +308,9 @@ class Policy:
 
 
 class PolicyController:
-    """A policy as a pursuer controller (the interface of dacoop.controllers): one env step
-    with the greedy actions, or with a shield (dacoop.shield) the shield's, and with an
-    endgame (dacoop.endgame, which needs the shield) the planned headings once the evader
+    """A policy as a pursuer controller (the interface of dacoop.control.controllers): one env step
+    with the greedy actions, or with a shield (dacoop.control.shield) the shield's, and with an
+    endgame (dacoop.control.endgame, which needs the shield) the planned headings once the evader
     stands still. The step's Q-values stay in q_values for the viewer, which pursuers did not
     take their greedy action in shielded, and which of those followed the plan in planned."""
 

@@ -4,7 +4,7 @@ An arena is a rectangle `size_m` = [width_x, height_y] with walls on all four si
 origin at its lower-left corner, a list of convex obstacles (boxes, convex polygons, circles),
 and two spawn regions: ranges of robot *centres* for the pursuers' row and for the evader.
 docs/arena-format.md describes the file format; arenas/arena.schema.json is generated from
-the models here (`python -m dacoop.arena --write-schema`) so editors can check files as
+the models here (`python -m dacoop.sim.arena --write-schema`) so editors can check files as
 they are typed.
 
 Loading never raises anything but `ArenaError`, whose message has one line per problem,
@@ -32,7 +32,7 @@ import numpy as np
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from dacoop.files import UserFileError, read_user_file
-from dacoop.params import WorldParams
+from dacoop.sim.params import WorldParams
 
 if TYPE_CHECKING:
     from importlib.resources.abc import Traversable
@@ -48,7 +48,7 @@ OBSTACLE_TYPES = ("box", "polygon", "circle")
 
 # Source checkouts and editable installs: setuptools' editable finder cannot map a package
 # without __init__.py, so there `dacoop.arenas` does not import, but the files sit here.
-_SOURCE_ARENAS = Path(__file__).resolve().parent.parent / "arenas"
+_SOURCE_ARENAS = Path(__file__).resolve().parents[2] / "arenas"
 
 Xy = tuple[float, float]
 
@@ -537,7 +537,7 @@ def check_files(paths: Sequence[str], out: TextIO | None = None) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m dacoop.arena",
+    parser = argparse.ArgumentParser(prog="python -m dacoop.sim.arena",
                                      description="Check arena files, or regenerate the arena JSON Schema.")
     parser.add_argument("files", nargs="*", metavar="FILE", help="arena files (or shipped names) to check")
     parser.add_argument("--write-schema", nargs="?", const=str(_SOURCE_ARENAS / SCHEMA_FILE), metavar="PATH",

@@ -12,7 +12,7 @@ multi-agent: one row per pursuer.
 **Actions** (per pursuer, an int in 0..23). With ``action_space="dacoop"`` (the default),
 action a selects the potential field's parameters ``eta = ETAS[a // 8]`` in {0, 0.15, 0.3}
 and ``lambda = LAMBDAS[a % 8]`` in {0.03, 0.1, 0.25, 0.5, 0.75, 1, 2, 3}; the field and the
-wall-following rule (``dacoop.forces``) turn them into a heading. With
+wall-following rule (``dacoop.sim.forces``) turn them into a heading. With
 ``action_space="heading"`` (the paper's D3QN baseline), action a turns the pursuer's heading
 by ``2 pi a / 24`` counter-clockwise (action 0 keeps it), and the reward has the extra
 approach term. The turn is relative because the observation is: it gives every bearing from
@@ -20,9 +20,9 @@ the pursuer's own heading and nothing of that heading in the arena's frame, so a
 that picked a heading in the arena's frame (as our first version did) could not know which
 one leads to the evader. The spec does not say which frame the 24 headings are in.
 
-**Observation** (float32, (N, 5 + 2 (N - 1))): see ``dacoop.observation``.
+**Observation** (float32, (N, 5 + 2 (N - 1))): see ``dacoop.sim.observation``.
 
-**Reward** (per pursuer, float): the sum of the named terms of ``dacoop.rewards``, each
+**Reward** (per pursuer, float): the sum of the named terms of ``dacoop.sim.rewards``, each
 reported in ``info["reward_terms"]``. A pursuer that has captured is done: it stops, acts as
 an obstacle for the others, and gets reward 0 from then on (``info["active"]`` says which
 pursuers acted in the step, ``info["newly_captured"]`` which ones finished in it).
@@ -39,13 +39,13 @@ its spawn point, and the episode goes on.
 named agents for this step along the given heading vectors (a zero vector stands still)
 instead of their controllers; teleop and real robots use it. ``corrections={1: (0, 1)}``
 replaces the named pursuers' headings from their actions (at full speed) and is not external
-control: the safety shield (``dacoop.shield``) uses it, with ``lookahead()`` and
+control: the safety shield (``dacoop.control.shield``) uses it, with ``lookahead()`` and
 ``obstacle_clearance()``. Overrides win over corrections.
 
 **Obstacle points**: what the robots sense of walls and obstacles is the release's sampled
-boundary (``dacoop.obstacle_points``; spec section 1): a pursuer's nearest obstacle point (for
+boundary (``dacoop.sim.obstacle_points``; spec section 1): a pursuer's nearest obstacle point (for
 F_r, wall following and the observation) is its nearest sample point, and the evader's
-repulsion is averaged over its 10 nearest. The walls themselves stay solid (``dacoop.physics``):
+repulsion is averaged over its 10 nearest. The walls themselves stay solid (``dacoop.sim.physics``):
 contacts, collisions and ``obstacle_clearance()`` use the exact geometry.
 
 Every step's details (forces, wall following, evader mode, ...) are in ``snapshot()``.
@@ -60,13 +60,14 @@ from pathlib import Path
 
 import numpy as np
 
-from dacoop.arena import Arena, load_arena
-from dacoop.evader import EvaderState, evader_step
-from dacoop.forces import Decision, as_result, decide, per_pursuer
-from dacoop.geometry import as_complex, as_planar, normalize
-from dacoop.obstacle_points import arena_index
-from dacoop.observation import observation_size, observe_complex
-from dacoop.params import (
+from dacoop.sim.arena import Arena, load_arena
+from dacoop.sim.evader import EvaderState, evader_step
+from dacoop.sim.forces import Decision, as_result, decide, per_pursuer
+from dacoop.sim.geometry import as_complex, as_planar, normalize
+from dacoop.sim.lookahead import Lookahead
+from dacoop.sim.observation import observation_size, observe_complex
+from dacoop.sim.obstacle_points import arena_index
+from dacoop.sim.params import (
     ACTION_TABLE,
     ApfParams,
     EvaderParams,
@@ -75,9 +76,8 @@ from dacoop.params import (
     check_actions,
     heading_table,
 )
-from dacoop.physics import Physics
-from dacoop.rewards import step_reward
-from dacoop.shield import Lookahead
+from dacoop.sim.physics import Physics
+from dacoop.sim.rewards import step_reward
 
 ACTION_SPACES = ("dacoop", "heading")
 MODES = ("train", "eval")
@@ -440,7 +440,7 @@ class PursuitEnv:
 
     def lookahead(self) -> Lookahead:
         """Where one step of each action would head each pursuer, from the current state (for
-        ``dacoop.shield``; the heading space's turns, or the field's headings for every
+        ``dacoop.control.shield``; the heading space's turns, or the field's headings for every
         (eta, lambda) of the table)."""
         n, zs = self.n, self._zs
         if self.action_space == "heading":
