@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import difflib
 import signal
 import sys
 
@@ -77,7 +78,8 @@ def _train(args: argparse.Namespace) -> int:
             how = "before the run began"
         print(f"\ndacoop train: interrupted; {how}", file=sys.stderr)
         return 130
-    print(f"run finished: {run}")
+    policy = run / "best.pt" if (run / "best.pt").exists() else run / "last.pt"
+    print(f"run finished: {run}; its policy is {policy}; watch it with: dacoop view --policy {policy}")
     return 0
 
 
@@ -138,7 +140,8 @@ def build_parser() -> argparse.ArgumentParser:
     tr = sub.add_parser("train", help="train a DACOOP (or D3QN baseline) policy")
     tr.add_argument("--arena", default="training")
     tr.add_argument("--pursuers", type=int, default=3)
-    tr.add_argument("--recipe", choices=("fast", "paper"), default="fast")
+    tr.add_argument("--recipe", choices=("fast", "paper", "smoke"), default="fast",
+                    help="fast: about an hour on two cores; paper: the authors' settings; smoke: a first try in minutes")
     tr.add_argument("--action-space", choices=("dacoop", "heading"), default="dacoop",
                     help="dacoop: (eta, lambda) pairs; heading: the paper's D3QN baseline")
     tr.add_argument("--episodes", type=int,
@@ -187,9 +190,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _refuse_unknown(parser: argparse.ArgumentParser, args: argparse.Namespace, unknown: list[str]) -> None:
+    """Exit with the subcommand's usage and, for a misspelt option, the nearest ones it has
+    (argparse would print the top-level usage and no hint)."""
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices[args.command]
+    options = [o for action in sub._actions for o in action.option_strings]
+    hints = []
+    for word in unknown:
+        close = difflib.get_close_matches(word.split("=")[0], options, n=2, cutoff=0.6)
+        if word.startswith("-") and close:
+            hints.append(f"{word} (did you mean {' or '.join(close)}?)")
+    sub.error(f"unrecognized arguments: {' '.join(unknown)}" + (f"; {', '.join(hints)}" if hints else ""))
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, unknown = parser.parse_known_args(argv)
+    if unknown:
+        _refuse_unknown(parser, args, unknown)
     # SIGTERM (`kill`, `timeout`, a batch scheduler) stops a command as Ctrl-C does: an
     # evaluation reports what it played, training says how to resume, robots stop. Only for
     # the command's time: a program that calls main() keeps its own handler afterwards.

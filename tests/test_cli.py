@@ -88,3 +88,17 @@ def test_the_viewer_exits_on_an_address_it_cannot_serve_on_instead_of_waiting():
                           capture_output=True, text=True, timeout=120)
     assert done.returncode == 1
     assert "dacoop view: error: cannot serve on host '192.0.2.1'" in done.stderr
+
+
+def test_a_misspelt_option_gets_the_subcommands_usage_and_a_suggestion(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["eval", "--episods", "3"])
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith("usage: dacoop eval ")
+    assert "dacoop eval: error: unrecognized arguments: --episods 3; --episods (did you mean --episodes?)" in err
+
+
+def test_eval_takes_the_d3qn_baseline_as_a_controller(capsys):
+    assert main(["eval", "--controller", "d3qn", "--episodes", "1", "--quiet"]) == 0
+    assert capsys.readouterr().out.startswith("policy (fast, 2500 episodes, heading actions) on training")

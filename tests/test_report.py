@@ -46,7 +46,8 @@ def test_report_writes_tables_and_figures_from_real_files(tmp_path):
     assert "| 500 | 25 % | 50 % | 25 % | 100 |" in text
     assert "recipe `fast`, seed 0, arena training, 3 pursuers, heading actions" in text
     assert "| n_step_1 | n_step 1 | 25.0 % | - | 10 | 6 |" in text
-    assert text.rstrip().endswith("## Notes by hand")
+    # The hand-written notes are linked, not pasted (they are edited in one place).
+    assert text.rstrip().endswith("[results-notes.md](results-notes.md).") and "Notes by hand" not in text
     for figure in ("learning-curve.png", "pursuers.png", "arenas.png", "ablation.png"):
         assert (out / figure).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
@@ -115,3 +116,24 @@ def test_arena_map_draws_the_points_over_the_arena(tmp_path):
     # The obstacle o6 is drawn: dim grey pixels, in both.
     grey = matplotlib.image.imread(bare)[..., :3]
     assert (abs(grey - 105 / 255).max(axis=2) < 0.02).sum() > 500
+
+
+def test_a_bare_report_writes_to_report_leaves_docs_alone_and_says_what_it_skipped(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    docs, evals = tmp_path / "docs", tmp_path / "runs" / "eval"
+    docs.mkdir()
+    evals.mkdir(parents=True)
+    (docs / "results.md").write_text("the project's own\n")
+    # A `dacoop eval --json` file under a name of the user's: read as it is, by its controller.
+    _evaluation(evals / "my-first-eval.json", "policy (smoke, 40 episodes, dacoop actions)", "training", 3,
+                ["success", "collision"])
+    (evals / "notes.json").write_text('{"todo": 1}')
+    (evals / "broken.json").write_text('{"success": ')
+    assert main(["report"]) == 0
+    assert (docs / "results.md").read_text() == "the project's own\n"
+    text = (tmp_path / "report" / "results.md").read_text()
+    assert "| DACOOP | 50.0 % (9.5-90.5) | 94 % | not run | 58 % |" in text
+    err = capsys.readouterr().err
+    assert "skipped runs/eval/notes.json: not a `dacoop eval --json` summary" in err
+    assert "skipped runs/eval/broken.json: Expecting value" in err and "my-first-eval" not in err
+

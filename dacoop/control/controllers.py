@@ -107,7 +107,10 @@ class ControllerSpec:
 
 def controller_spec(kind: str, eta: float | None = None, lam: float | None = None,
                     policy: str = "default", shield: bool = False, endgame: bool = False) -> ControllerSpec:
-    """A ControllerSpec with the kind's default (eta, lambda) where none is given."""
+    """A ControllerSpec with the kind's default (eta, lambda) where none is given; kind "d3qn"
+    is the policy kind with the shipped D3QN baseline (unless another checkpoint is given)."""
+    if kind == "d3qn":
+        kind, policy = "policy", "d3qn" if policy == "default" else policy
     default_eta, default_lam = DEFAULT_PARAMETERS.get(kind, DEFAULT_PARAMETERS["apf"])
     return ControllerSpec(kind, default_eta if eta is None else eta, default_lam if lam is None else lam, policy,
                           shield, endgame)
@@ -120,7 +123,8 @@ def spec_from_args(args, kind: str | None = None) -> ControllerSpec:
 
 def add_controller_arguments(parser, default: str | None, default_help: str) -> None:
     """--controller, --policy, --eta and --lambda, the same for every command that runs pursuers."""
-    parser.add_argument("--controller", choices=CONTROLLERS, default=default, help=f"pursuer controller ({default_help})")
+    parser.add_argument("--controller", choices=(*CONTROLLERS, "d3qn"), default=default,
+                        help=f"pursuer controller; d3qn: the shipped D3QN baseline policy ({default_help})")
     parser.add_argument("--policy", default="default", help="checkpoint path, or 'default' for the shipped DACOOP policy")
     eta, lam = (", ".join(f"{kind} {pair[i]:g}" for kind, pair in DEFAULT_PARAMETERS.items()) for i in (0, 1))
     parser.add_argument("--eta", type=non_negative, help=f"APF obstacle gain eta (default: {eta})")

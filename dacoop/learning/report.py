@@ -14,6 +14,7 @@ import argparse
 import itertools
 import json
 import shlex
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -36,14 +37,44 @@ def checkpoint_evals(run: Path) -> list[dict]:
     return [entry for entry in read_metrics(run) if "checkpoint" in entry and entry.get("eval")]
 
 
-def load_evals(folder: Path) -> dict[tuple[str, str, int], dict]:
-    """(label, arena, pursuers) -> summary, from every JSON file in folder."""
+ROW_KEYS = ("policy", "shield_policy", "endgame_policy", "d3qn", "shield_d3qn", "endgame_d3qn", "modified", "apf")
+"""The table rows an evaluation can fill: scripts/evaluate_all.py names its files KEY-ARENA-N.json."""
+
+
+def _row_key(path: Path, data: dict) -> str | None:
+    """Which row an evaluation fills: by its file name when scripts/evaluate_all.py named it,
+    else by the controller its JSON names (a `dacoop eval --json` file as it is)."""
+    named = path.stem.split("-")[0]
+    if named in ROW_KEYS:
+        return named
+    controller = str(data.get("controller", ""))
+    if controller.startswith("modified APF"):
+        return "modified"
+    if not controller.startswith("policy ("):
+        return None
+    base = "d3qn" if "heading actions" in controller else "policy"
+    return f"endgame_{base}" if "+ endgame" in controller else f"shield_{base}" if "+ shield" in controller else base
+
+
+def load_evals(folder: Path, warn=None) -> dict[tuple[str, str, int], dict]:
+    """(row key, arena, pursuers) -> summary, from every JSON file in folder; each file left
+    out is reported to warn (a function of one line) with the reason."""
+    warn = warn or (lambda line: print(line, file=sys.stderr))
     out = {}
     for path in sorted(folder.glob("*.json")):
-        data = json.loads(read_user_text(path))
-        if "success" not in data:
+        try:
+            data = json.loads(read_user_text(path))
+        except ValueError as error:  # UserFileError and JSONDecodeError alike
+            warn(f"dacoop report: skipped {path}: {error}")
             continue
-        out[(path.stem.split("-")[0], data["arena"], data["n_pursuers"])] = data
+        if not isinstance(data, dict) or not {"success", "arena", "n_pursuers"} <= data.keys():
+            warn(f"dacoop report: skipped {path}: not a `dacoop eval --json` summary")
+            continue
+        key = _row_key(path, data)
+        if key is None:
+            warn(f"dacoop report: skipped {path}: its controller {data.get('controller')!r} fills no table row")
+            continue
+        out[(key, data["arena"], data["n_pursuers"])] = data
     return out
 
 
@@ -195,7 +226,9 @@ def add_report_parser(subparsers) -> None:
                         help="LABEL=RUN_FOLDER (repeatable)")
     parser.add_argument("--evals", default="runs/eval", help="folder of `dacoop eval --json` files")
     parser.add_argument("--ablation", help="ablation.json written by scripts/ablate_fast.py")
-    parser.add_argument("--out", default="docs")
+    parser.add_argument("--out", default="report",
+                        help="folder for results.md and its figures (default ./report; the project's own "
+                             "docs/results.md is made with --out docs)")
     parser.set_defaults(run=report)
 
 
@@ -274,7 +307,7 @@ def report(args: argparse.Namespace) -> int:
         lines += ablation_section(Path(args.ablation), out / "ablation.png")
     notes = out / "results-notes.md"  # hand-written: how the shipped policy was made, what differs and why
     if notes.exists():
-        lines += [notes.read_text()]
+        lines += ["The reasoning and the record of the experiments: [results-notes.md](results-notes.md)."]
     (out / "results.md").write_text("\n".join(lines) + "\n")
     print(f"wrote {out / 'results.md'} and figures")
     return 0

@@ -65,6 +65,11 @@ RECIPES = {
     "fast": Recipe("fast", episodes=6000, n_envs=4, replay_capacity=300_000, learning_starts=20_000,
                    updates_per_episode=0, updates_per_step=1.0, n_step=3, epsilon_decay_episodes=1500,
                    epsilon_end=0.02),
+    # A first try: a few minutes on two cores, for a checkpoint, its evaluation and a curve;
+    # the policy it leaves is far from a trained one.
+    "smoke": Recipe("smoke", episodes=40, n_envs=2, replay_capacity=50_000, learning_starts=2_000,
+                    updates_per_episode=0, updates_per_step=0.25, n_step=3, epsilon_decay_episodes=30,
+                    epsilon_end=0.05),
 }
 
 

@@ -282,6 +282,8 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
         if recipe.lr_end is not None:
             learner.set_learning_rate(linear(recipe.lr, recipe.lr_end, state.episodes / recipe.episodes))
         refreshes = learner.updates // ACT_REFRESH_UPDATES
+        if learner.updates == 0 and compile and count:
+            say("compiling the learner's update (once, about 10-40 s)")
         for _ in range(count):
             replay = replays[widths[0]]
             if len(widths) > 1:  # each batch from one team size, drawn in proportion to its share
@@ -295,6 +297,12 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
         # 1000 after an episode), so the copy is made once, after it.
         if learner.updates // ACT_REFRESH_UPDATES > refreshes:
             policy.refresh()
+        if refreshes == 0 and learner.updates:
+            say("")
+
+    def say(phase: str) -> None:
+        """What the run is doing when it is not playing episodes, beside the progress bar."""
+        bar.set_description_str(phase, refresh=True)
 
     shield = ShieldParams() if config.shield else None
     goal = recipe.episodes if stop_after_episodes is None else min(recipe.episodes, stop_after_episodes)
@@ -373,14 +381,22 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
                 learn(count)
             now = time.perf_counter()
             if now - last_t > 2.0:
+                if stored() < recipe.learning_starts:
+                    say(f"filling the replay before learning: {stored()} of {recipe.learning_starts}")
                 bar.set_postfix(success=f"{100 * np.mean(recent):.0f}%" if recent else "-", eps=f"{epsilon:.2f}",
                                 loss=f"{loss:.3f}", upd_s=f"{(learner.updates - last_updates) / (now - last_t):.0f}",
                                 refresh=False)
                 last_t, last_updates = now, learner.updates
         state.wall_s = wall_at_start + time.perf_counter() - session_start
-        metrics.flush()
         # A resumed run acts with the saved weights, so the uninterrupted one must too.
         policy.refresh()
+        if state.episodes == recipe.episodes and state.episodes % config.checkpoint_every:
+            # Every run ends with an evaluated checkpoint (and so best.pt and progress.png),
+            # however short; saved in the state, so a resumed run knows its best.
+            say("evaluating the last checkpoint")
+            _checkpoint(run, config, policy, state, metrics)
+            say("")
+        metrics.flush()
         _save_state(run, state, learner, replays)
     save_checkpoint(run / "last.pt", learner.online, _metadata(config, state, None))
     bar.close()
