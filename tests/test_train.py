@@ -320,13 +320,13 @@ def test_train_command_reads_team_sizes_and_arenas_and_names_bad_ones(capsys):
 def test_a_shielded_run_acts_through_the_shield_and_says_so(tmp_path):
     from unittest import mock
 
-    import dacoop.learning.train
+    import dacoop.control.shield
     from dacoop.control.shield import shield_actions
 
     recipe = dataclasses.replace(TINY, episodes=2, learning_starts=10**9)
     config = dataclasses.replace(_config(tmp_path / "run"), recipe=recipe, init="default", shield=True,
                                  checkpoint_every=2)
-    with mock.patch.object(dacoop.learning.train, "shield_actions", wraps=shield_actions) as shield:
+    with mock.patch.object(dacoop.control.shield, "shield_actions", wraps=shield_actions) as shield:
         run = train(config, progress=False, compile=False)
     # Every step of both environments goes through it; the exploring actions are its nominal ones.
     steps = sum(json.loads(line)["steps"] for line in (run / "metrics.jsonl").read_text().splitlines()

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
@@ -26,6 +26,17 @@ from dacoop.control.shield import ShieldParams
 
 if TYPE_CHECKING:  # (annotations only: the CLI imports this module to build its parser)
     from dacoop.sim.env import PursuitEnv
+
+class Controller(Protocol):
+    """What drives the pursuers, one step at a time: the APF controllers here, a learned
+    policy (``dacoop.control.policy.PolicyController``), and the viewer's and robots' loops
+    that wrap one. ``step`` returns what ``env.step`` returns; overrides are the agents driven
+    by hand this step (``PursuitEnv.step``)."""
+
+    name: str
+
+    def step(self, env: PursuitEnv, obs: np.ndarray, overrides: Mapping | None = None) -> tuple: ...
+
 
 CONTROLLERS = ("apf", "modified-apf", "policy")
 DEFAULT_PARAMETERS = {"apf": (0.15, 0.5), "modified-apf": (0.15, 0.25)}

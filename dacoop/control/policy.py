@@ -33,7 +33,7 @@ from torch import nn
 
 from dacoop import __version__
 from dacoop.control.endgame import EndgameParams, EndgamePlanner
-from dacoop.control.shield import ShieldParams, shield_actions
+from dacoop.control.shield import ShieldParams, shielded_step
 from dacoop.files import UserFileError, atomic_file, check_regular_file
 from dacoop.sim.observation import LAYOUT_VERSION, N_LOCAL, SLOT_SIZE
 from dacoop.sim.params import ACTION_TABLE, N_ACTIONS, heading_table
@@ -340,9 +340,9 @@ class PolicyController:
             return env.step(self.q_values.argmax(axis=1), overrides)
         look = env.lookahead()
         wanted = {} if self.planner is None else self.planner.headings(look, env.arena.size_m, env.obstacle_clearance)
-        result = shield_actions(self.q_values, look, env.obstacle_clearance, self.shield, wanted=wanted)
+        result, stepped = shielded_step(env, self.q_values, self.shield, wanted=wanted, overrides=overrides, look=look)
         self.shielded, self.planned = result.shielded, tuple(wanted)
-        return env.step(result.actions, overrides, result.corrections)
+        return stepped
 
 
 def save_checkpoint(path: str | os.PathLike, network: QNetwork, metadata: PolicyMetadata) -> None:

@@ -124,3 +124,15 @@ def _fan_heading(i: int, heading: complex, mates: np.ndarray, look: Lookahead, c
     # Nearest the heading: the largest cosine to it.
     best = np.where(ok, fan.real * heading.real + fan.imag * heading.imag, -np.inf).argmax() if ok.any() else gap.argmax()
     return (float(fan[best].real), float(fan[best].imag)), points[best]
+
+
+def shielded_step(env, q_values: np.ndarray, params: ShieldParams, nominal: np.ndarray | None = None,
+                  wanted: Mapping[int, complex] | None = None, overrides: Mapping | None = None,
+                  look: Lookahead | None = None):
+    """One ``env.step`` with the shield's actions and corrections: what training and
+    ``PolicyController`` both do (look: the step's lookahead, if the caller has it already).
+    Returns the ShieldResult and what env.step returned."""
+    result = shield_actions(q_values, env.lookahead() if look is None else look, env.obstacle_clearance, params,
+                            nominal, wanted)
+    return result, env.step(result.actions, overrides, result.corrections)
+

@@ -38,7 +38,7 @@ from tqdm import tqdm
 
 from dacoop.control.evaluate import OUTCOMES, EnvSpec, EpisodeResult, EvalResult, episode_seed, play_episode
 from dacoop.control.policy import Policy, PolicyController, PolicyMetadata, epsilon_greedy, load_policy, save_checkpoint
-from dacoop.control.shield import ShieldParams, shield_actions
+from dacoop.control.shield import ShieldParams, shielded_step
 from dacoop.files import atomic_file, check_regular_file
 from dacoop.learning.learner import D3QNLearner
 from dacoop.learning.replay import PrioritizedReplay
@@ -333,11 +333,12 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
                     q_values.update(zip(group, np.split(q, len(group))))
             rows: dict[int, list] = {w: [] for w in widths}
             for e in live:
-                a, corrections = actions[e], None
-                if shield is not None:
-                    safe = shield_actions(q_values[e], envs[e].lookahead(), envs[e].obstacle_clearance, shield, a)
-                    a, corrections = safe.actions, safe.corrections
-                next_obs, rewards, terminated, truncated, info = envs[e].step(a, corrections=corrections)
+                a = actions[e]
+                if shield is None:
+                    next_obs, rewards, terminated, truncated, info = envs[e].step(a)
+                else:  # the replay stores the actions taken
+                    safe, (next_obs, rewards, terminated, truncated, info) = shielded_step(envs[e], q_values[e], shield, a)
+                    a = safe.actions
                 if view is not None and e == live[0] and view.wants_frame():
                     view.publish(envs[e].snapshot(), f"training: episode {state.episodes + 1}, epsilon {epsilon:.2f}")
                 acted = np.flatnonzero(info["active"])

@@ -57,6 +57,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 
@@ -76,7 +77,7 @@ from dacoop.sim.params import (
     check_actions,
     heading_table,
 )
-from dacoop.sim.physics import Physics
+from dacoop.sim.physics import Contacts, Physics
 from dacoop.sim.rewards import step_reward
 
 ACTION_SPACES = ("dacoop", "heading")
@@ -92,6 +93,24 @@ def _turned(h: complex, a: int) -> complex:
     """Heading h after heading action a, of unit length (so rounding never changes its length)."""
     turned = h * _TURNS[a]
     return turned / abs(turned)
+
+
+class Backend(Protocol):
+    """What moves the robots under a PursuitEnv: ``dacoop.sim.physics.Physics`` (the pymunk
+    arena) by default, or tracked real robots (``dacoop.robots.backend``)."""
+
+    positions: np.ndarray
+    """(N + 1, 2) the pursuers' centres, then the evader's, in metres."""
+
+    def reset(self, pursuers: np.ndarray, evader: np.ndarray) -> None: ...
+
+    def place(self, robot: int, position: np.ndarray) -> None: ...
+
+    def step(self, velocities: np.ndarray, dt_s: float) -> Contacts:
+        """Drive every robot at its (vx, vy) for dt_s; what touched what."""
+
+    def nearest_obstacles(self, points: np.ndarray, signed: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """Nearest points of the exact geometry and their distances (for obstacle_clearance)."""
 
 
 @dataclass(frozen=True)
@@ -152,7 +171,7 @@ class PursuitEnv:
         evader: EvaderParams = EvaderParams(),
         reward: RewardParams = RewardParams(),
         substeps: int = 1,
-        backend=None,
+        backend: Backend | None = None,
     ):
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
