@@ -321,3 +321,26 @@ def test_loading_a_policy_does_not_need_the_simulator(tmp_path):
     )  # fmt: skip
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == "(3,)"
+
+
+def test_the_authors_release_format_loads_with_the_same_q_values(tmp_path):
+    # A bare state dict of the release's layout (saved from CUDA there; map_location takes it to the CPU).
+    ours = QNetwork()
+    layers = {"layer1": ours.teammate, "layer2": ours.trunk, "layer3": ours.advantage[0],
+              "layer5": ours.advantage[2], "layer4": ours.value[0], "layer6": ours.value[2]}
+    release = {f"{name}.{part}": getattr(layer, part).detach().clone() for name, layer in layers.items()
+               for part in ("weight", "bias")}
+    assert release["layer1.weight"].shape == (128, 2) and release["layer2.weight"].shape == (128, 133)
+    assert release["layer5.weight"].shape == (24, 64) and release["layer6.weight"].shape == (1, 64)
+    path = tmp_path / "6000.pt"
+    torch.save(release, path)
+    policy = load_policy(path, expect="dacoop")
+    assert policy.metadata.recipe == "the authors' release (converted on load)"
+    obs = np.random.default_rng(0).uniform(-1, 1, (7, 9)).astype(np.float32)
+    with torch.no_grad():
+        expected = ours(torch.from_numpy(obs)).numpy()
+    np.testing.assert_allclose(policy.q_values(obs), expected, rtol=1e-5, atol=1e-5)
+    del release["layer6.bias"]
+    torch.save(release, path)
+    with pytest.raises(CheckpointMismatch, match="layer1 ... layer6"):
+        load_policy(path)

@@ -366,9 +366,29 @@ def _read(path: str | os.PathLike) -> dict[str, Any]:
     except Exception as e:  # what is not a checkpoint fails in many ways: IndexError for text, a truncated zip
         first = (str(e).strip().splitlines() or [""])[0][:120]
         raise CheckpointMismatch(f"{path}: not a readable checkpoint ({type(e).__name__}{': ' + first if first else ''})") from None
+    if isinstance(data, dict) and data.keys() == set(RELEASE_LAYERS_KEYS):
+        return _from_release(data)
     if not isinstance(data, dict) or data.keys() != {"metadata", "network"}:
-        raise CheckpointMismatch(f"{path}: not a dacoop checkpoint (expected keys metadata, network)")
+        raise CheckpointMismatch(f"{path}: not a dacoop checkpoint (expected keys metadata, network, or the "
+                                 f"authors' release's layer1 ... layer6)")
     return data
+
+
+RELEASE_LAYERS = {"layer1": "teammate", "layer2": "trunk", "layer3": "advantage.0", "layer5": "advantage.2",
+                  "layer4": "value.0", "layer6": "value.2"}
+"""The authors' release's Q-network (a bare state dict) by our layer names: layer1 over each
+teammate slot, layer2 over the 5 local numbers and the pooled feature, layer3 + layer5 the
+advantage head, layer4 + layer6 the value head. Its teammates are pooled by their mean in
+training, as ours; its evaluation script took their median, which this code does not do."""
+RELEASE_LAYERS_KEYS = tuple(f"{layer}.{part}" for layer in RELEASE_LAYERS for part in ("weight", "bias"))
+
+
+def _from_release(state: dict[str, Any]) -> dict[str, Any]:
+    """A checkpoint of the authors' release as this code's {metadata, network}."""
+    network = {f"{ours}.{part}": state[f"{theirs}.{part}"] for theirs, ours in RELEASE_LAYERS.items()
+               for part in ("weight", "bias")}
+    metadata = PolicyMetadata.create("dacoop", "training", 3, "the authors' release (converted on load)", 0)
+    return {"metadata": metadata.to_dict(), "network": network}
 
 
 def read_metadata(path: str | os.PathLike) -> PolicyMetadata:
