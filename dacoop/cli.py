@@ -19,16 +19,31 @@ def _arena_check(args: argparse.Namespace) -> int:
     return check_files(args.files)
 
 
+def _arena_generate(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from dacoop.sim.arena import arena_summary
+    from dacoop.sim.generate import arena_json, generate_arena
+
+    arena = generate_arena(args.seed, args.family)
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).write_text(arena_json(arena), encoding="utf-8")
+    print(f"wrote {args.out}: {arena_summary(arena)}")
+    return 0
+
+
 def _eval(args: argparse.Namespace) -> int:
     from dacoop.control.controllers import spec_from_args
     from dacoop.control.evaluate import EnvSpec, EvaluationInterrupted, evaluate
 
     controller = spec_from_args(args)
+    if args.suite:
+        return _eval_suite(args, controller)
     env = EnvSpec(arena=args.arena, n_pursuers=args.pursuers, action_space=controller.action_space())
     from dacoop.viewer.cli import live_view_from_args
 
     try:
-        result = evaluate(env, controller, args.episodes, seed=args.seed, workers=args.workers,
+        result = evaluate(env, controller, args.episodes or 1000, seed=args.seed or 0, workers=args.workers,
                           progress=not args.quiet, view=live_view_from_args(args))
     except EvaluationInterrupted as stop:  # Ctrl-C: report the episodes played, marked as such
         result = stop.result
@@ -37,6 +52,22 @@ def _eval(args: argparse.Namespace) -> int:
         result.write_json(args.json)
         print(f"wrote {args.json}")
     return 130 if result.interrupted else 0  # 130: the shell's code for a command stopped by Ctrl-C
+
+
+def _eval_suite(args: argparse.Namespace, controller) -> int:
+    import json
+
+    from dacoop.control.suites import play_suite, suite_json, suite_table
+
+    suite, results = play_suite(args.suite, controller, args.workers, args.episodes, args.seed, not args.quiet)
+    print(suite_table(suite, results))
+    if args.json:
+        from pathlib import Path
+
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(suite_json(suite, results), indent=2) + "\n")
+        print(f"wrote {args.json}")
+    return 0
 
 
 def _train(args: argparse.Namespace) -> int:
@@ -124,13 +155,21 @@ def build_parser() -> argparse.ArgumentParser:
     check = arena.add_parser("check", help="validate arena JSON files, one summary line each")
     check.add_argument("files", nargs="+")
     check.set_defaults(run=_arena_check)
+    from dacoop.sim.generate import FAMILIES
+
+    generate = arena.add_parser("generate", help="write a procedural arena (valid, reproducible from its seed)")
+    generate.add_argument("--seed", type=seed, required=True, help="the same seed gives the same arena")
+    generate.add_argument("--family", choices=FAMILIES, help="kind of obstacles (default: drawn from the seed)")
+    generate.add_argument("--out", type=output_file, required=True, help="arena JSON file to write")
+    generate.set_defaults(run=_arena_generate)
 
     ev = sub.add_parser("eval", help="evaluate a controller or a learned policy over many episodes")
     add_controller_arguments(ev, "policy", "default: the learned policy given by --policy")
     ev.add_argument("--arena", default="training", help="shipped arena name or JSON file")
     ev.add_argument("--pursuers", type=int, default=None, help="number of pursuers (default: the arena's)")
-    ev.add_argument("--episodes", type=count, default=1000)
-    ev.add_argument("--seed", type=seed, default=0)
+    ev.add_argument("--episodes", type=count, default=None, help="episodes (default 1000, or the suite's)")
+    ev.add_argument("--seed", type=seed, default=None, help="seed of the first episode (default 0, or the suite's)")
+    ev.add_argument("--suite", metavar="FILE", help="play a suite of (arena, team size) cases (suites/*.json) as one table")
     ev.add_argument("--workers", type=count, default=1, help="worker processes")
     ev.add_argument("--json", type=output_file, help="also write the numbers to this JSON file")
     ev.add_argument("--quiet", action="store_true", help="no progress bar")

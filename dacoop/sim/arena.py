@@ -513,7 +513,7 @@ def arena_schema() -> dict:
     return {"$schema": "https://json-schema.org/draft/2020-12/schema", **Arena.model_json_schema()}
 
 
-def _summary(arena: Arena) -> str:
+def arena_summary(arena: Arena) -> str:
     width, height = arena.size_m
     n_obstacles, n_pursuers = len(arena.obstacles), arena.default_pursuers
     return (f"{arena.name}, {width} x {height} m, {n_obstacles} obstacle{'s' * (n_obstacles != 1)}, "
@@ -532,7 +532,7 @@ def check_files(paths: Sequence[str], out: TextIO | None = None) -> int:
             for field, reason in error.problems:
                 print(f"{path}: error: {field}: {reason}" if field else f"{path}: error: {reason}", file=out)
         else:
-            print(f"{path}: ok — {_summary(arena)}", file=out)
+            print(f"{path}: ok — {arena_summary(arena)}", file=out)
     return int(failed)
 
 
