@@ -28,7 +28,6 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, PrivateAttr, 
 from dacoop.files import UserFileError, read_user_file
 from dacoop.sim.arena import (
     MAX_COORDINATE_M,
-    ROBOT_RADIUS_M,
     Arena,
     ArenaError,
     GeometryProblems,
@@ -36,6 +35,7 @@ from dacoop.sim.arena import (
     load_arena,
     validation_problems,
 )
+from dacoop.sim.params import ROBOT_RADIUS_M
 
 if TYPE_CHECKING:
     from dacoop.robots.tracking import CameraModel, ReferenceTag, RobotTag

@@ -32,13 +32,11 @@ import numpy as np
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from dacoop.files import UserFileError, read_user_file
-from dacoop.sim.params import WorldParams
+from dacoop.sim.params import ROBOT_RADIUS_M
 
 if TYPE_CHECKING:
     from importlib.resources.abc import Traversable
 
-ROBOT_RADIUS_M = WorldParams().robot_radius_m
-"""Clearance every spawned centre keeps from walls and obstacles."""
 MAX_COORDINATE_M = 1000.0
 """Bound on every number in an arena file; keeps the geometry below free of overflow."""
 TOLERANCE_M = 1e-9

@@ -43,20 +43,29 @@ def heading_table(n: int = N_ACTIONS) -> np.ndarray:
     return np.stack([np.cos(angles), np.sin(angles)], axis=1)
 
 
+ROBOT_RADIUS_M = 0.1
+"""Pursuers and evader alike (spec section 1); every law that subtracts a radius uses this."""
+PURSUER_SPEED_MPS = 0.3
+EVADER_SPEED_MPS = 0.4
+SENSING_RANGE_M = 2.0
+"""The pursuers' range for teammates and the evader's sensitivity range (spec sections 1, 6)."""
+INFLUENCE_M = 0.8
+"""rho0 of the obstacle law, for pursuers and evader (spec sections 2, 6)."""
+
+
 @dataclass(frozen=True)
 class WorldParams:
     """Time, bodies and sensing (spec section 1)."""
 
     dt_s: float = 0.1
     max_steps: int = 1000
-    robot_radius_m: float = 0.1
-    pursuer_speed_mps: float = 0.3
-    evader_speed_mps: float = 0.4
+    robot_radius_m: float = ROBOT_RADIUS_M
+    pursuer_speed_mps: float = PURSUER_SPEED_MPS
     capture_distance_m: float = 0.2
     """Centre-to-centre capture distance before any pursuer has captured."""
     capture_distance_after_first_m: float = 0.3
     """Capture distance for the others once one pursuer has captured."""
-    sensing_range_m: float = 2.0
+    sensing_range_m: float = SENSING_RANGE_M
     """Range within which a pursuer sees its teammates (the evader is always seen)."""
     observation_scale_m: float = 5.0
     """Lengths in observations are divided by this."""
@@ -66,15 +75,15 @@ class WorldParams:
 class ApfParams:
     """Pursuer potential field and wall following (spec section 2)."""
 
-    influence_m: float = 0.8
+    influence_m: float = INFLUENCE_M
     """rho0: obstacles farther than this (centre distance) exert no force."""
-    robot_radius_m: float = 0.1
+    robot_radius_m: float = ROBOT_RADIUS_M
     """Subtracted from the centre distance to get the surface distance s."""
     teammate_gain: float = 0.5
     """The constant attraction term of F_in."""
     teammate_offset_m: float = 0.2
     """Subtracted from d_ij in the repulsive part of F_in."""
-    sensing_range_m: float = 2.0
+    sensing_range_m: float = SENSING_RANGE_M
     wall_follow_threshold: float = 1.0
     """B: below this |F_in| wall following keeps the heading's side, else follows F_in."""
 
@@ -83,15 +92,15 @@ class ApfParams:
 class EvaderParams:
     """The escape policy (spec section 6)."""
 
-    speed_mps: float = 0.4
-    sensitivity_range_m: float = 2.0
+    speed_mps: float = EVADER_SPEED_MPS
+    sensitivity_range_m: float = SENSING_RANGE_M
     panic_threshold: float = 0.2
     zigzag_clearance_m: float = 0.3
     zigzag_min_steps: int = 10
     zigzag_max_steps: int = 14
     eta: float = 0.01
-    influence_m: float = 0.8
-    robot_radius_m: float = 0.1
+    influence_m: float = INFLUENCE_M
+    robot_radius_m: float = ROBOT_RADIUS_M
     switch_distance_m: float = 0.4
     """Wall following may switch side when the nearest pursuer is this close."""
     switch_gain: float = 1.5
@@ -102,7 +111,7 @@ class EvaderParams:
     slip_keep_clearance_m: float = 0.1
     slip_margin_m: float = 0.2
     """Subtracted from the pursuers' distance in the slip timing test."""
-    pursuer_speed_mps: float = 0.3
+    pursuer_speed_mps: float = PURSUER_SPEED_MPS
 
 
 @dataclass(frozen=True)

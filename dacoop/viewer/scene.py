@@ -25,7 +25,7 @@ import numpy as np
 
 from dacoop.sim.arena import Arena, Circle
 from dacoop.sim.env import EVADER, Snapshot
-from dacoop.sim.params import WorldParams
+from dacoop.sim.params import EVADER_SPEED_MPS, WorldParams
 
 LAYERS = ("sensing", "trails", "labels", "F_a", "F_r", "F_in", "F")
 """What the "Show" checkboxes switch on and off."""
@@ -36,7 +36,7 @@ ARROW_MAX_M = 1.0
 TRAIL_POINTS = 150
 """Drawn frames kept in each robot's trail."""
 _WORLD = WorldParams()
-_STEP_REACH_M = max(_WORLD.pursuer_speed_mps, _WORLD.evader_speed_mps) * _WORLD.dt_s
+_STEP_REACH_M = max(_WORLD.pursuer_speed_mps, EVADER_SPEED_MPS) * _WORLD.dt_s
 """No robot moves farther in one step: a bigger jump between drawn frames is a new episode."""
 CAMERA_FOV_RAD = math.radians(20.0)
 CAMERA_MARGIN = 1.15
