@@ -394,7 +394,8 @@ class PursuitEnv:
         self._zo = [complex(px, py) for px, py, _ in nearest[:n]]
         self._obstacle_distance = [d for _, _, d in nearest[:n]]
         ex, ey, evader_m = nearest[n]
-        within = evader_m < self.evader_params.influence_m
+        # (A captured evader stands still: it needs none.)
+        within = evader_m < self.evader_params.influence_m and not self._any_captured
         self._evader_points = samples.k_nearest(*positions[n].tolist()) if within else [(ex, ey)]
         self._zs = zs = as_complex(positions).tolist()
         z_evader = zs[n]

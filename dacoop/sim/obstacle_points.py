@@ -64,8 +64,10 @@ class Run:
         sx, sy = self.start
         if self.radius_m is None:
             dx, dy = self.direction
-            i = min(max(round(((x - sx) * dx + (y - sy) * dy) / self.step_m), 0), self.count - 1)
-            px, py = sx + i * self.step_m * dx, sy + i * self.step_m * dy
+            step = self.step_m
+            t = ((x - sx) * dx + (y - sy) * dy) / step
+            i = 0 if t <= 0.0 else self.count - 1 if t >= self.count - 1 else round(t)
+            px, py = sx + i * step * dx, sy + i * step * dy
         else:
             angle_step = 2.0 * math.pi / self.count
             a = round(math.atan2(y - sy, x - sx) / angle_step) * angle_step
@@ -163,7 +165,8 @@ class NearestPoints:
     Exact: a query gives the points that measuring every sample would (tested). Each cell
     keeps the runs whose lower distance bound from its centre is within d_k(centre) + 2 h
     (h the cell's half-diagonal): a point x in the cell has d_k(x) <= d_k(centre) + h, and
-    any sample of a run lies at least bound(centre) - h from x.
+    any sample of a run lies at least bound(centre) - h from x. Two such tables: for the
+    nearest sample (k = 1, most cells keep one run) and for the k nearest.
     """
 
     def __init__(self, runs: list[Run], size_m: tuple[float, float], k: int = EVADER_POINTS):
@@ -176,27 +179,37 @@ class NearestPoints:
         self.shape = (int(math.ceil(width / self.cell_m)), int(math.ceil(height / self.cell_m)))
         ix, iy = np.meshgrid(np.arange(self.shape[0]), np.arange(self.shape[1]), indexing="ij")
         centres = (np.column_stack([ix.ravel(), iy.ravel()]) + 0.5) * self.cell_m
-        kth = np.concatenate([np.partition(np.hypot(c[:, None, 0] - points[:, 0], c[:, None, 1] - points[:, 1]),
-                                           k - 1, axis=1)[:, k - 1]
-                              for c in np.array_split(centres, max(1, len(centres) * len(points) // 2_000_000))])
-        reach = kth + math.sqrt(2.0) * self.cell_m + _TOLERANCE_M
-        near = np.column_stack([run.distance_bound(centres) <= reach for run in runs])
-        self.cells = [tuple(run for run, keep in zip(runs, row) if keep) for row in near.tolist()]
+        first, kth = [], []
+        for c in np.array_split(centres, max(1, len(centres) * len(points) // 2_000_000)):
+            d = np.hypot(c[:, None, 0] - points[:, 0], c[:, None, 1] - points[:, 1])
+            first.append(d.min(axis=1))
+            kth.append(np.partition(d, k - 1, axis=1)[:, k - 1])
+        bounds = np.column_stack([run.distance_bound(centres) for run in runs])
+        margin = math.sqrt(2.0) * self.cell_m + _TOLERANCE_M
+        self.cells_1, self.cells_k = ([tuple(run for run, keep in zip(runs, row) if keep)
+                                       for row in (bounds <= np.concatenate(reach)[:, None] + margin).tolist()]
+                                      for reach in (first, kth))
 
-    def _runs(self, x: float, y: float) -> tuple[Run, ...]:
-        i = min(max(int(x // self.cell_m), 0), self.shape[0] - 1)
-        j = min(max(int(y // self.cell_m), 0), self.shape[1] - 1)
-        return self.cells[i * self.shape[1] + j]
+    def _cell(self, x: float, y: float) -> int:
+        i, j = int(x // self.cell_m), int(y // self.cell_m)
+        nx, ny = self.shape
+        if not (0 <= i < nx and 0 <= j < ny):  # outside the arena (a query on a wall's far side)
+            i, j = min(max(i, 0), nx - 1), min(max(j, 0), ny - 1)
+        return i * ny + j
 
     def nearest(self, x: float, y: float) -> tuple[float, float, float]:
         """The nearest sample (x, y) to (x, y) and its distance."""
-        runs = self._runs(x, y)
-        d2, px, py = runs[0].nearest(x, y) if len(runs) == 1 else min(run.nearest(x, y) for run in runs)
-        return px, py, math.sqrt(d2)
+        runs = self.cells_1[self._cell(x, y)]
+        best = runs[0].nearest(x, y)
+        for run in runs[1:]:
+            other = run.nearest(x, y)
+            if other < best:
+                best = other
+        return best[1], best[2], math.sqrt(best[0])
 
     def k_nearest(self, x: float, y: float) -> list[tuple[float, float]]:
         """The k samples nearest (x, y), in no particular order."""
-        runs = self._runs(x, y)
+        runs = self.cells_k[self._cell(x, y)]
         if len(runs) == 1:  # most cells: its k nearest are the answer
             return [(px, py) for _, px, py in runs[0].k_nearest(x, y, self.k)]
         ranked = sorted(item for run in runs for item in run.k_nearest(x, y, self.k))
