@@ -12,6 +12,7 @@ import time
 import numpy as np
 
 from dacoop import PursuitEnv
+from dacoop.arguments import add_shared
 from dacoop.sim.arena import load_arena
 from dacoop.sim.evader import evader_step
 from dacoop.sim.forces import decide
@@ -29,8 +30,7 @@ def per_call_us(fn, repeat: int) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=20000)
-    parser.add_argument("--pursuers", type=int, default=3)
-    parser.add_argument("--arena", default="training")
+    add_shared(parser, "--pursuers", "--arena", pursuers=3)
     args = parser.parse_args()
 
     env = PursuitEnv(args.arena, n_pursuers=args.pursuers, mode="train")

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import re
 from collections.abc import Callable
 
 
@@ -90,3 +91,31 @@ def _number(text: str, kind: type, what: str):
         return kind(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}") from None
+
+
+SHARED = {
+    "--arena": dict(default="training", help="a shipped arena's name or an arena JSON file"),
+    "--pursuers": dict(type=count, default=None, help="team size (default: the arena's)"),
+    "--seed": dict(type=seed, default=0, help="seed of the first episode (episode k plays a seed drawn from it)"),
+    "--episodes": dict(type=count, default=1000, help="episodes to play"),
+    "--json": dict(type=output_file, default=None, help="also write the numbers to this JSON file"),
+    "--quiet": dict(action="store_true", help="no progress bar"),
+}
+"""The options every command and script that plays episodes shares, declared once: each with one
+type that refuses a bad value, one help text and one default."""
+
+
+def add_shared(parser: argparse.ArgumentParser, *options: str, **defaults) -> None:
+    """Declare the SHARED options named; defaults={"seed": 1000, ...} where a command's own
+    default must differ (say so in its help), help_arena="..." to add to an option's help."""
+    for option in options:
+        spec = dict(SHARED[option])
+        name = option.lstrip("-")
+        if name in defaults:
+            spec["default"] = defaults[name]
+            spec["help"] = re.sub(r" \(default[^)]*\)$", "", spec["help"])
+            if defaults[name] is not None:
+                spec["help"] += f" (default {defaults[name]})"
+        if f"help_{name}" in defaults:
+            spec["help"] += f"; {defaults[f'help_{name}']}"
+        parser.add_argument(option, **spec)

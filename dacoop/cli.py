@@ -7,7 +7,7 @@ import difflib
 import signal
 import sys
 
-from dacoop.arguments import count, output_file, seed
+from dacoop.arguments import add_shared, count, output_file, seed
 
 # (eta, lambda) when not given: the issue's APF example, and for the modified APF the best
 # initial pair of the 24 (scripts/sweep_apf.py, 60 episodes a pair, seed 100: 16.7 %).
@@ -165,20 +165,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     ev = sub.add_parser("eval", help="evaluate a controller or a learned policy over many episodes")
     add_controller_arguments(ev, "policy", "default: the learned policy given by --policy")
-    ev.add_argument("--arena", default="training", help="shipped arena name or JSON file")
-    ev.add_argument("--pursuers", type=int, default=None, help="number of pursuers (default: the arena's)")
-    ev.add_argument("--episodes", type=count, default=None, help="episodes (default 1000, or the suite's)")
-    ev.add_argument("--seed", type=seed, default=None, help="seed of the first episode (default 0, or the suite's)")
+    add_shared(ev, "--arena", "--pursuers", "--episodes", "--seed", episodes=None, seed=None,
+               help_episodes="default 1000, or the suite's", help_seed="default 0, or the suite's")
     ev.add_argument("--suite", metavar="FILE", help="play a suite of (arena, team size) cases (suites/*.json) as one table")
     ev.add_argument("--workers", type=count, default=1, help="worker processes")
-    ev.add_argument("--json", type=output_file, help="also write the numbers to this JSON file")
-    ev.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_shared(ev, "--json", "--quiet")
     add_view_arguments(ev)
     ev.set_defaults(run=_eval)
 
     tr = sub.add_parser("train", help="train a DACOOP (or D3QN baseline) policy")
-    tr.add_argument("--arena", default="training")
-    tr.add_argument("--pursuers", type=int, default=3)
+    add_shared(tr, "--arena", "--pursuers", pursuers=3, help_arena="checkpoints are evaluated in it")
     tr.add_argument("--recipe", choices=("fast", "paper", "smoke"), default="fast",
                     help="fast: about an hour on two cores; paper: the authors' settings; smoke: a first try in minutes")
     tr.add_argument("--action-space", choices=("dacoop", "heading"), default="dacoop",
@@ -208,9 +204,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="act through the safety shield (dacoop.control.shield) while training and evaluating checkpoints")
     tr.add_argument("--out", help="run folder (created)")
     tr.add_argument("--resume", metavar="RUN", help="continue the run in this folder")
-    tr.add_argument("--seed", type=seed, default=0)
+    add_shared(tr, "--seed")
     add_view_arguments(tr)
-    tr.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_shared(tr, "--quiet")
     tr.add_argument("--threads", type=int, default=1,
                     help="torch threads for the learner's update; 2 pays only on an otherwise idle machine")
     tr.add_argument("--no-compile", action="store_true",

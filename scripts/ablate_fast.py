@@ -16,6 +16,7 @@ import dataclasses
 import json
 from pathlib import Path
 
+from dacoop.arguments import add_shared
 from dacoop.learning.runs import RECIPES, TrainConfig, read_metrics
 from dacoop.learning.train import train
 
@@ -44,8 +45,7 @@ def score(run: Path, episodes: int) -> dict:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--episodes", type=int, default=1000)
-    parser.add_argument("--seed", type=int, default=0)
+    add_shared(parser, "--episodes", "--seed")
     parser.add_argument("--out", default="runs/ablate")
     parser.add_argument("--only", action="append", choices=tuple(VARIANTS), help="run only these variants")
     args = parser.parse_args()

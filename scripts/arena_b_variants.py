@@ -18,6 +18,7 @@ import argparse
 import json
 from pathlib import Path
 
+from dacoop.arguments import add_shared
 from dacoop.control.controllers import add_controller_arguments, spec_from_args
 from dacoop.control.evaluate import EnvSpec, evaluate, wilson_interval
 from dacoop.sim.arena import load_arena
@@ -52,8 +53,7 @@ def write_variants(folder: Path) -> list[tuple[Path, str]]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_controller_arguments(parser, "policy", "default: the learned policy given by --policy")
-    parser.add_argument("--episodes", type=int, default=200)
-    parser.add_argument("--seed", type=int, default=1000)
+    add_shared(parser, "--episodes", "--seed", episodes=200, seed=1000)
     parser.add_argument("--workers", type=int, default=1)
     parser.add_argument("--out", default="runs/arena-b-variants", help="folder for the variant arena files")
     args = parser.parse_args()

@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from dacoop.arguments import add_shared
 from dacoop.control.controllers import controller_spec
 from dacoop.control.evaluate import EnvSpec, evaluate
 
@@ -35,7 +36,7 @@ CONTROLLERS = {
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("runs/eval"))
-    parser.add_argument("--episodes", type=int, default=1000)
+    add_shared(parser, "--episodes")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--only", nargs="+", choices=list(CONTROLLERS), default=list(CONTROLLERS))
     args = parser.parse_args()

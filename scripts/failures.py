@@ -43,6 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from dacoop import PursuitEnv
+from dacoop.arguments import add_shared
 from dacoop.control.controllers import add_controller_arguments, spec_from_args
 from dacoop.control.endgame import ring_capacity
 from dacoop.control.evaluate import episode_seed
@@ -52,10 +53,7 @@ from dacoop.learning.report import arena_map
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_controller_arguments(parser, "policy", "default: the learned policy given by --policy")
-    parser.add_argument("--arena", default="training")
-    parser.add_argument("--pursuers", type=int, default=None)
-    parser.add_argument("--episodes", type=int, default=100)
-    parser.add_argument("--seed", type=int, default=1000)
+    add_shared(parser, "--arena", "--pursuers", "--episodes", "--seed", episodes=100, seed=1000)
     parser.add_argument("--margin", type=float, default=0.01,
                         help="room on the capture ring counts where a robot keeps this much (m) from obstacles "
                              "and the others beyond contact (default 0.01, the shield's)")

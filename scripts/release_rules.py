@@ -38,6 +38,7 @@ import numpy as np
 
 import dacoop.sim.evader
 from dacoop import PursuitEnv
+from dacoop.arguments import add_shared
 from dacoop.control.controllers import add_controller_arguments, spec_from_args
 from dacoop.control.evaluate import OUTCOMES, EpisodeResult, EvalResult, episode_seed, play_episode
 from dacoop.sim.physics import Contacts, Physics
@@ -133,10 +134,7 @@ def play(env: PursuitEnv, controller, seed: int, episodes: int) -> tuple[EvalRes
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     add_controller_arguments(parser, "policy", "default: the learned policy given by --policy")
-    parser.add_argument("--arena", default="training")
-    parser.add_argument("--pursuers", type=int, default=None)
-    parser.add_argument("--episodes", type=int, default=1000)
-    parser.add_argument("--seed", type=int, default=1000)
+    add_shared(parser, "--arena", "--pursuers", "--episodes", "--seed", seed=1000)
     parser.add_argument("--rules", nargs="+", choices=list(RULES), default=list(RULES),
                         help="which rules to play (default: all)")
     args = parser.parse_args()

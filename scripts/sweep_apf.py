@@ -11,6 +11,7 @@ import argparse
 import json
 from pathlib import Path
 
+from dacoop.arguments import add_shared
 from dacoop.control.controllers import ControllerSpec
 from dacoop.control.evaluate import EnvSpec, evaluate
 from dacoop.sim.params import ETAS, LAMBDAS
@@ -19,12 +20,9 @@ from dacoop.sim.params import ETAS, LAMBDAS
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--controller", default="modified-apf", choices=("apf", "modified-apf"))
-    parser.add_argument("--arena", default="training")
-    parser.add_argument("--pursuers", type=int, default=3)
-    parser.add_argument("--episodes", type=int, default=100)
-    parser.add_argument("--seed", type=int, default=100)
+    add_shared(parser, "--arena", "--pursuers", "--episodes", "--seed", pursuers=3, episodes=100, seed=100)
     parser.add_argument("--workers", type=int, default=1)
-    parser.add_argument("--json")
+    add_shared(parser, "--json")
     args = parser.parse_args()
     rows = []
     for eta in ETAS:

@@ -102,3 +102,22 @@ def test_a_misspelt_option_gets_the_subcommands_usage_and_a_suggestion(capsys):
 def test_eval_takes_the_d3qn_baseline_as_a_controller(capsys):
     assert main(["eval", "--controller", "d3qn", "--episodes", "1", "--quiet"]) == 0
     assert capsys.readouterr().out.startswith("policy (fast, 2500 episodes, heading actions) on training")
+
+
+def test_the_shared_options_are_declared_once_with_one_type_and_default(capsys):
+    from dacoop.arguments import SHARED
+    from dacoop.cli import build_parser
+
+    subparsers = next(a for a in build_parser()._actions if a.dest == "command").choices
+    for command in ("eval", "view", "train", "robots"):
+        for action in subparsers[command]._actions:
+            option = next((o for o in action.option_strings if o in SHARED), None)
+            if option is None or (command, option) == ("train", "--episodes"):  # that one overrides the recipe's
+                continue
+            assert action.help.startswith(SHARED[option]["help"].split(" (default")[0]), (command, option)
+            if option in ("--arena", "--json"):
+                assert action.default == SHARED[option]["default"], (command, option)
+    for argv in (["eval", "--pursuers", "0"], ["view", "--pursuers", "0"], ["train", "--pursuers", "0"]):
+        with pytest.raises(SystemExit):
+            main(argv)
+        assert "argument --pursuers: must be at least 1, got 0" in capsys.readouterr().err

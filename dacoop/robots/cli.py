@@ -21,6 +21,7 @@ import tempfile
 from pathlib import Path
 
 from dacoop import arguments
+from dacoop.arguments import add_shared
 from dacoop.control.controllers import add_controller_arguments, spec_from_args
 from dacoop.files import read_user_text
 
@@ -44,10 +45,10 @@ def add_robots_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--simulate", action="store_true",
                    help="fake robots on pseudo-terminals and synthetic cameras instead of hardware")
     add_controller_arguments(p, None, "default: the shipped DACOOP policy, APF where none ships")
-    p.add_argument("--seed", type=arguments.seed, default=0, help="seeds the evader's zigzag and simulated starts")
+    add_shared(p, "--seed", help_seed="it seeds the evader's zigzag and simulated starts")
     p.add_argument("--duration", type=arguments.positive, default=None, metavar="S", help="stop after S seconds")
     p.add_argument("--view", type=_address, default=None, metavar="[HOST:]PORT", help="serve the live viewer")
-    p.add_argument("--json", type=arguments.output_file, help="also write the results to this JSON file")
+    add_shared(p, "--json")
     p.add_argument("--fault", action="append", default=[], metavar="KIND[:START[:DURATION[:TARGET]]]",
                    help="with --simulate: inject noise, drop-port, camera-stop or lost-tag (repeatable)")
     p.set_defaults(run=run_robots)

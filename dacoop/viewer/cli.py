@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 from dacoop import arguments
+from dacoop.arguments import add_shared
 from dacoop.control.controllers import add_controller_arguments, controller_spec
 from dacoop.viewer.settings import CONTROLLERS, D3QN_POLICY, SPEEDS, ViewerConfig
 
@@ -48,12 +49,10 @@ def add_view_parser(subparsers) -> argparse.ArgumentParser:
         "view", help="watch episodes live in the browser: forces, decisions, teleop, arena editing",
         description="Serve the live viewer and print its address. With no options: the training arena "
                     "with the shipped policy (or, if none loads, the APF controller with eta 0.15, lambda 0.5).")
-    view.add_argument("--arena", default="training", help="shipped arena name or arena JSON file (watched: saving "
-                                                           "it reloads it at the next episode)")
-    view.add_argument("--pursuers", type=int, default=None, help="number of pursuers (default: the arena's)")
+    add_shared(view, "--arena", "--pursuers", help_arena="watched: saving it reloads it at the next episode")
     add_controller_arguments(view, None, "default: policy if its checkpoint loads, else apf")
     view.add_argument("--d3qn-policy", default=D3QN_POLICY, help="D3QN baseline checkpoint")
-    view.add_argument("--seed", type=arguments.seed, default=0, help="seed of the first episode; each next one adds 1")
+    add_shared(view, "--seed", help_seed="each next episode adds 1")
     view.add_argument("--speed", choices=tuple(SPEEDS), default="1x", help="simulated time per wall time")
     view.add_argument("--record", metavar="DIR", type=arguments.output_folder, default=None,
                       help="save every finished episode to DIR (a .npz for `dacoop replay` and an offline .html)")
