@@ -94,13 +94,13 @@ def test_placed_robot_is_seen_by_queries_at_once():
 def test_direct_query_equals_pymunks_public_query():
     import pymunk
 
-    from dacoop.sim.physics import OBSTACLE
+    from dacoop.sim.physics import OBSTACLE_CATEGORY
 
     w = world()
     points = np.random.default_rng(0).uniform([0.05, 0.05], [3.55, 4.95], (200, 2))
     nearest, distance = w.nearest_obstacles(points)
     for p, q, d in zip(points, nearest, distance):
-        info = w.space.point_query_nearest(tuple(p), math.inf, pymunk.ShapeFilter(mask=OBSTACLE))
+        info = w.space.point_query_nearest(tuple(p), math.inf, pymunk.ShapeFilter(mask=OBSTACLE_CATEGORY))
         np.testing.assert_allclose(q, tuple(info.point), atol=1e-12)
         assert d == pytest.approx(abs(info.distance), abs=1e-9) or info.distance < 0
 

@@ -36,14 +36,13 @@ from dacoop.control.endgame import EndgameParams, EndgamePlanner
 from dacoop.control.shield import ShieldParams, shielded_step
 from dacoop.files import UserFileError, atomic_file, check_regular_file
 from dacoop.sim.observation import LAYOUT_VERSION, N_LOCAL, SLOT_SIZE
-from dacoop.sim.params import ACTION_TABLE, N_ACTIONS, heading_table
+from dacoop.sim.params import ACTION_SPACES, ACTION_TABLE, N_ACTIONS, heading_table
 
 TEAMMATE_FEATURES = 128
 HIDDEN = 128
 HEAD_HIDDEN = 64
 
 FORMAT_VERSION = 1
-ACTION_SPACES = ("dacoop", "heading")
 
 
 def dueling_combine(value: torch.Tensor, advantage: torch.Tensor) -> torch.Tensor:

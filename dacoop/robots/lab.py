@@ -226,7 +226,7 @@ RobotStart = Annotated[tuple[Metres, Metres, Annotated[float, Field(ge=-360.0, l
                        Field(description="[x, y, heading_deg]")]
 
 
-class Simulation(_Data):
+class SimulatedStarts(_Data):
     """Only for `dacoop robots --simulate`: where the fake robots start."""
 
     robot_starts: dict[str, RobotStart] = Field(
@@ -248,7 +248,7 @@ class Lab(_Data):
     robots: tuple[RobotSpec, ...] = Field(min_length=1)
     simulated_evader: SimulatedEvader | None = Field(None, description="when no robot has role evader")
     safety: Safety = Safety()
-    simulation: Simulation = Simulation()
+    simulation: SimulatedStarts = SimulatedStarts()
 
     _arena: Arena | None = PrivateAttr(None)
     _path: Path | None = PrivateAttr(None)

@@ -69,6 +69,7 @@ from dacoop.sim.lookahead import Lookahead
 from dacoop.sim.observation import observation_size, observe_complex
 from dacoop.sim.obstacle_points import arena_index
 from dacoop.sim.params import (
+    ACTION_SPACES,
     ACTION_TABLE,
     ApfParams,
     EvaderParams,
@@ -80,7 +81,6 @@ from dacoop.sim.params import (
 from dacoop.sim.physics import Contacts, Physics
 from dacoop.sim.rewards import step_reward
 
-ACTION_SPACES = ("dacoop", "heading")
 MODES = ("train", "eval")
 EVADER = "evader"
 _UP = 1j

@@ -43,6 +43,9 @@ def heading_table(n: int = N_ACTIONS) -> np.ndarray:
     return np.stack([np.cos(angles), np.sin(angles)], axis=1)
 
 
+ACTION_SPACES = ("dacoop", "heading")
+"""What an action index means: "dacoop", an (eta, lambda) pair of ACTION_TABLE; "heading", one of
+the D3QN baseline's turns (heading_table)."""
 ROBOT_RADIUS_M = 0.1
 """Pursuers and evader alike (spec section 1); every law that subtracts a radius uses this."""
 PURSUER_SPEED_MPS = 0.3

@@ -30,9 +30,9 @@ from pymunk._chipmunk import ffi, lib
 
 from dacoop.sim.arena import Arena
 
-OBSTACLE = 0b001
-PURSUER = 0b010
-EVADER = 0b100
+OBSTACLE_CATEGORY = 0b001
+PURSUER_CATEGORY = 0b010
+EVADER_CATEGORY = 0b100
 
 _OBSTACLE_TYPE, _PURSUER_TYPE, _EVADER_TYPE = 1, 2, 3
 _WALL_THICKNESS_M = 1.0
@@ -92,10 +92,10 @@ class Physics:
             shape.friction = 0.0
             if i < n_pursuers:
                 shape.collision_type = _PURSUER_TYPE
-                shape.filter = pymunk.ShapeFilter(categories=PURSUER, mask=OBSTACLE | PURSUER)
+                shape.filter = pymunk.ShapeFilter(categories=PURSUER_CATEGORY, mask=OBSTACLE_CATEGORY | PURSUER_CATEGORY)
             else:
                 shape.collision_type = _EVADER_TYPE
-                shape.filter = pymunk.ShapeFilter(categories=EVADER, mask=OBSTACLE)
+                shape.filter = pymunk.ShapeFilter(categories=EVADER_CATEGORY, mask=OBSTACLE_CATEGORY)
             space.add(body, shape)
             self.bodies.append(body)
         space.on_collision(_PURSUER_TYPE, _OBSTACLE_TYPE, pre_solve=_record_pursuer_obstacle, data=self)
@@ -107,7 +107,7 @@ class Physics:
         self._contact_normals: list[list[tuple[float, float]]] = [[] for _ in self.bodies]
         self._cbodies = [body._body for body in self.bodies]
         self._query_infos = ffi.new("cpPointQueryInfo[]", n_pursuers + 1)
-        self._query_filter = ffi.new("cpShapeFilter *", (0, _ALL_CATEGORIES, OBSTACLE))[0]
+        self._query_filter = ffi.new("cpShapeFilter *", (0, _ALL_CATEGORIES, OBSTACLE_CATEGORY))[0]
 
     def _add_static_geometry(self, arena: Arena) -> None:
         body = self.space.static_body
@@ -122,7 +122,7 @@ class Physics:
                 shapes.append(pymunk.Poly(body, obstacle.polygon_vertices()))
         for shape in shapes:
             shape.collision_type = _OBSTACLE_TYPE
-            shape.filter = pymunk.ShapeFilter(categories=OBSTACLE)
+            shape.filter = pymunk.ShapeFilter(categories=OBSTACLE_CATEGORY)
             shape.friction = 0.0
         self.space.add(*shapes)
 
@@ -185,7 +185,7 @@ class Physics:
         # and the environment makes N + 1 of them every step. The results land in one C array
         # of cpPointQueryInfo read back as floats (reading struct fields one by one from Python
         # costs as much as the queries). The points equal
-        # space.point_query_nearest(p, inf, ShapeFilter(mask=OBSTACLE)).point (tested).
+        # space.point_query_nearest(p, inf, ShapeFilter(mask=OBSTACLE_CATEGORY)).point (tested).
         m = len(points)
         if len(self._query_infos) < m:
             self._query_infos = ffi.new("cpPointQueryInfo[]", m)

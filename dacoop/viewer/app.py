@@ -38,7 +38,7 @@ from dacoop.viewer.live import Renderer, make_server, server_url, stop_server
 from dacoop.viewer.panel import WatchedEpisodes
 from dacoop.viewer.recording import Recording, save_episode
 from dacoop.viewer.scene import Frame
-from dacoop.viewer.settings import CONTROLLERS, SPEEDS, ViewerConfig
+from dacoop.viewer.settings import CONTROLLER_NAMES, SPEEDS, ViewerConfig
 from dacoop.viewer.teleop import HOTKEYS, Teleop, click_point
 from dacoop.viewer.watch import ArenaWatcher, arena_file
 
@@ -49,18 +49,18 @@ _MAX_FRAME_S = 1.0 / 30.0
 
 
 def build_controller(kind: str, config: ViewerConfig, eta: float, lam: float):
-    """(controller, env action space) for a CONTROLLERS key; learned kinds may raise anything."""
+    """(controller, env action space) for a CONTROLLER_NAMES key; learned kinds may raise anything."""
     if kind in ("apf", "modified-apf"):
         return ControllerSpec(kind=kind, eta=eta, lam=lam).build(), "dacoop"
-    if kind not in CONTROLLERS:
-        raise ValueError(f"unknown controller {kind!r}; choose one of {', '.join(CONTROLLERS)}")
+    if kind not in CONTROLLER_NAMES:
+        raise ValueError(f"unknown controller {kind!r}; choose one of {', '.join(CONTROLLER_NAMES)}")
     spec = ControllerSpec(kind="policy", policy=config.policy if kind == "policy" else config.d3qn_policy,
                           shield=config.shield, endgame=config.endgame)
     controller, action_space = spec.build(), spec.action_space()
     wanted = "dacoop" if kind == "policy" else "heading"
     if action_space != wanted:
         raise ValueError(f"checkpoint {spec.policy!r} acts in the {action_space!r} action space, "
-                         f"{CONTROLLERS[kind]} needs {wanted!r}")
+                         f"{CONTROLLER_NAMES[kind]} needs {wanted!r}")
     return controller, action_space
 
 
@@ -96,7 +96,7 @@ class Viewer:
         self._learned, self.unavailable = _learned_controllers(config)
         kind = config.controller or ("policy" if "policy" in self._learned else "apf")
         if kind in self.unavailable:
-            raise ValueError(f"{CONTROLLERS[kind]} is unavailable: {self.unavailable[kind]}")
+            raise ValueError(f"{CONTROLLER_NAMES[kind]} is unavailable: {self.unavailable[kind]}")
         self.kind, self.eta, self.lam = kind, config.eta, config.lam
         self.controller, action_space = self._controller(kind)
         self.arena_source: str = config.arena
@@ -153,7 +153,7 @@ class Viewer:
         if kind in self._learned:
             return self._learned[kind]
         if kind in self.unavailable:
-            raise ValueError(f"{CONTROLLERS[kind]} is unavailable: {self.unavailable[kind]}")
+            raise ValueError(f"{CONTROLLER_NAMES[kind]} is unavailable: {self.unavailable[kind]}")
         return build_controller(kind, self.config, self.eta, self.lam)
 
     # -- GUI: every callback only queues a command ------------------------------------------
@@ -175,9 +175,9 @@ class Viewer:
             self.gui_seed = gui.add_number("Seed", int(self.seed), step=1, min=0)
             self._on_input(self.gui_seed, "seed", int)
         with gui.add_folder("Setup", order=3):
-            options = [CONTROLLERS[k] for k in CONTROLLERS if k not in self.unavailable]
-            self.gui_controller = gui.add_dropdown("Controller", options, initial_value=CONTROLLERS[self.kind])
-            by_label = {label: kind for kind, label in CONTROLLERS.items()}
+            options = [CONTROLLER_NAMES[k] for k in CONTROLLER_NAMES if k not in self.unavailable]
+            self.gui_controller = gui.add_dropdown("Controller", options, initial_value=CONTROLLER_NAMES[self.kind])
+            by_label = {label: kind for kind, label in CONTROLLER_NAMES.items()}
             self._on_input(self.gui_controller, "controller", by_label.__getitem__)
             apf = self.kind in ("apf", "modified-apf")
             self.gui_eta = gui.add_number("η (eta)", self.eta, step=0.01, min=0.0, visible=apf)
@@ -194,7 +194,7 @@ class Viewer:
                                                      "shield (not part of DACOOP)")
             self._on_input(self.gui_endgame, "endgame", bool)
             if self.unavailable:
-                gui.add_markdown("\n\n".join(f"*{CONTROLLERS[k]} unavailable:* {reason}"
+                gui.add_markdown("\n\n".join(f"*{CONTROLLER_NAMES[k]} unavailable:* {reason}"
                                              for k, reason in self.unavailable.items()))
             arena = self.env.arena
             self.gui_pursuers = gui.add_slider("Pursuers", 1, arena.max_pursuers(), 1, self.env.n)

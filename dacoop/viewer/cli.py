@@ -16,7 +16,7 @@ from pathlib import Path
 from dacoop import arguments
 from dacoop.arguments import add_shared
 from dacoop.control.controllers import add_controller_arguments, controller_spec
-from dacoop.viewer.settings import CONTROLLERS, D3QN_POLICY, SPEEDS, ViewerConfig
+from dacoop.viewer.settings import CONTROLLER_NAMES, D3QN_POLICY, SPEEDS, ViewerConfig
 
 
 def _address_arguments(parser: argparse.ArgumentParser, port: int) -> None:
@@ -75,7 +75,7 @@ def run_view(args: argparse.Namespace) -> int:
                           host=args.host, port=args.port)
     viewer = Viewer(config)
     for kind, reason in viewer.unavailable.items():
-        print(f"dacoop view: {CONTROLLERS[kind]} unavailable: {reason}")
+        print(f"dacoop view: {CONTROLLER_NAMES[kind]} unavailable: {reason}")
     print(f"dacoop view: {viewer.controller.name} on {viewer.env.arena.name}, {viewer.env.n} pursuers")
     viewer.start()
     try:

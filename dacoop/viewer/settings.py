@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 SPEEDS = {"0.1x": 0.1, "0.25x": 0.25, "0.5x": 0.5, "1x": 1.0, "2x": 2.0, "5x": 5.0, "10x": 10.0, "max": math.inf}
 """Simulated time per wall time; "max" steps as fast as the machine goes."""
-CONTROLLERS = {"policy": "learned policy (DACOOP)", "apf": "fixed APF", "modified-apf": "modified APF",
+CONTROLLER_NAMES = {"policy": "learned policy (DACOOP)", "apf": "fixed APF", "modified-apf": "modified APF",
                "d3qn": "D3QN baseline"}
 """Controller keys (the --controller choices) and their names in the browser."""
 DEFAULT_POLICY = "default"
@@ -28,7 +28,7 @@ class ViewerConfig:
     n_pursuers: int | None = None
     """None: the arena's default team size."""
     controller: str | None = None
-    """A CONTROLLERS key; None: the learned policy if its checkpoint loads, else fixed APF."""
+    """A CONTROLLER_NAMES key; None: the learned policy if its checkpoint loads, else fixed APF."""
     eta: float = 0.15
     lam: float = 0.5
     policy: str = DEFAULT_POLICY
