@@ -71,7 +71,7 @@ def test_staged_lab_starts_the_pursuers_facing_the_evader():
         staged_lab(shield_margin_m=0.5)
 
 
-@pytest.mark.parametrize("shield, endgame", [(False, False), (True, False), (True, True)])
+@pytest.mark.parametrize("shield, endgame", [(True, False), (True, True)])
 def test_pursuers_capture_the_simulated_evader_over_the_ptys(shield, endgame):
     # The shipped DACOOP policy drives the fake robots (it captured in 2-6 s here), also through
     # the safety shield, which reads the tracked robots' positions and the lab's obstacles, and
@@ -86,6 +86,19 @@ def test_pursuers_capture_the_simulated_evader_over_the_ptys(shield, endgame):
     assert report["duration_s"] < 10.0
     assert report["loop_rate_hz"] == pytest.approx(15.0, abs=0.5)
     assert report["all_stopped_at_end"]
+
+
+@pytest.mark.slow
+def test_the_policy_alone_captures_in_most_runs_of_the_staged_scene():
+    # Since the evader senses walls as the release does (issue 27), the policy alone captures
+    # from the staged start in about 3 of 4 runs (2.1-2.2 s); in the others a first pass misses
+    # and a pursuer touches a captured teammate at about 5 s (`python scripts/robot_capture.py
+    # --runs 10 --layers none`: 8 of 10). Ten runs, at least half captured: a 2 % chance of a
+    # false alarm at that rate. The shield's runs above capture every time.
+    spec = ControllerSpec("policy", policy="default")
+    outcomes = [Simulation(staged_lab(), seed=k).run(spec, max_duration_s=20.0, out=quiet())["outcome"]
+                for k in range(10)]
+    assert outcomes.count("success") >= 5 and set(outcomes) <= {"success", "collision"}, outcomes
 
 
 FAULTS = ["lost-tag:1.5:1:p1", "drop-port:3.5:1.5:p0", "camera-stop:6.5:1.5", "noise:9.5:1.5"]
