@@ -592,3 +592,22 @@ def test_serving_beyond_loopback_warns_on_the_console():
     assert exposure_warning("127.0.0.1") is None and exposure_warning("localhost") is None
     warning = exposure_warning("0.0.0.0")
     assert "beyond this machine" in warning and "load the arenas this viewer allows" in warning
+
+
+def test_reloads_and_errors_are_logged_on_the_terminal(tmp_path, capsys):
+    path = tmp_path / "lab.json"
+    shutil.copy(REPO / "arenas" / "training.json", path)
+    viewer = Viewer(ViewerConfig(arena=str(path), port=0, controller="apf", speed="max", end_pause_s=0.0)).start()
+    try:
+        good = path.read_text()
+        path.write_text(good.replace('"x_m": [0.90, 1.55]', '"x_m": [1.55, 0.90]', 1))
+        wait_until(lambda: viewer.arena_error is not None, what="the broken file to be seen")
+        post = '{"type": "circle", "name": "post", "center_m": [0.5, 2.5], "radius_m": 0.15}, '
+        path.write_text(good.replace('{"type": "box", "name": "o1"', post + '{"type": "box", "name": "o1"', 1))
+        wait_until(lambda: len(viewer.env.arena.obstacles) == 6, timeout_s=60.0, what="the fixed file to be reloaded")
+    finally:
+        viewer.close()
+    err = capsys.readouterr().err
+    assert f"dacoop view: Arena file error: still running the last good arena: {path}: obstacles[0].x_m" in err
+    assert f"dacoop view: Arena file fixed: {path}: reloads at the next episode" in err
+    assert f"dacoop view: Arena reloaded: {path}: training, 6 obstacles" in err

@@ -264,14 +264,28 @@ def test_fixed_arena_file_reloads_at_the_next_episode(page, viewer, arena_file):
     arena_file.write_text(json.dumps(fixed))
     wait_until(lambda: viewer.pending_arena is not None, what="the fixed file to load")
     assert len(viewer.env.arena.obstacles) == 5  # the running episode is left alone
+    # The fixed file's notice takes the red one's place; the reload at the next episode, the fixed one's.
+    notification(page, "Arena file fixed").wait_for(timeout=10_000)
+    notification(page, "Arena file error").wait_for(state="detached", timeout=10_000)
     click_button(page, "Reset")
     wait_until(lambda: len(viewer.env.arena.obstacles) == 6, what="the new arena")
+    notification(page, "Arena reloaded").wait_for(timeout=10_000)
+    notification(page, "Arena file fixed").wait_for(state="detached", timeout=10_000)
     page.wait_for_function("window.__viserMutable.nodeRefFromName['/arena/obstacles/5'] !== undefined",
                            timeout=10_000)
     # The node can exist a moment before its position arrives.
     wait_until(lambda: np.allclose(browser_xy(page, "/arena/obstacles/5"), (0.5, 2.5), atol=1e-6),
                what="the post at (0.5, 2.5) in the browser")
     assert "arena file error" not in viewer._panel_text()
+
+
+def test_the_legend_names_every_colour_and_mark(page, viewer):
+    from dacoop.viewer.scene import LEGEND
+
+    page.get_by_text("Legend", exact=True).click()
+    for _, text in LEGEND:
+        page.get_by_text(text, exact=True).wait_for(timeout=10_000)
+    page.get_by_text("Legend", exact=True).click()  # folded again, as the next tests expect
 
 
 def test_the_arena_box_refuses_a_server_file_outside_the_allowed_folders(page, viewer):

@@ -121,6 +121,7 @@ class Viewer:
         self._ended_s: float | None = None
         self._due_s = 0.0
         self._writes: queue.Queue = queue.Queue()
+        self._notices: dict[str, list] = {}
         self.server = make_server(config.host, config.port, "dacoop viewer")
         self._build_gui()
         self.renderer = Renderer(self.server, shown={"sensing": False})
@@ -271,11 +272,19 @@ class Viewer:
             self._notify("Viewer error", f"{type(error).__name__}: {error}", color="red")
         return False
 
-    def _notify(self, title: str, body: str, client_id: int | None = None, color: str | None = None) -> None:
+    def _notify(self, title: str, body: str, client_id: int | None = None, color: str | None = None,
+                replaces: str | None = None) -> None:
+        """A notice in the browsers (or one client's) and on the terminal; one with `replaces`
+        set takes the place of the last notice of that key (a fixed file's clears the error)."""
+        print(f"dacoop view: {title}: {body}", file=sys.stderr, flush=True)
+        if replaces is not None:
+            for handle in self._notices.pop(replaces, []):
+                handle.remove()
         clients = self.server.get_clients()
-        for cid, client in clients.items():
-            if client_id is None or cid == client_id:
-                client.add_notification(title, body, color=color, auto_close_seconds=None if color == "red" else 6.0)
+        handles = [client.add_notification(title, body, color=color, auto_close_seconds=None if color == "red" else 6.0)
+                   for cid, client in clients.items() if client_id is None or cid == client_id]
+        if replaces is not None:
+            self._notices[replaces] = handles
 
     def _wait_s(self) -> float:
         if self._ended_s is not None:
@@ -368,6 +377,8 @@ class Viewer:
         if self.pending_arena is not None:
             arena, self.pending_arena = self.pending_arena, None
             self._rebuild(arena, self.env.n if self.env.n <= arena.max_pursuers() else None)
+            self._notify("Arena reloaded", f"{self.watcher.path}: {arena.name}, {len(arena.obstacles)} obstacles",
+                         replaces="arena")
         self.obs, _ = self.env.reset(seed=self.seed)
         self.episodes_started += 1
         self._frames = []
@@ -420,12 +431,17 @@ class Viewer:
             return
         if update.arena is None:
             self.arena_error = update.error
-            self._notify("Arena file error: still running the last good arena", update.error, color="red")
+            self._notify("Arena file error: still running the last good arena", update.error, color="red",
+                         replaces="arena")
         else:
-            self.arena_error = None
+            fixed, self.arena_error = self.arena_error is not None, None
             self.pending_arena = None if update.arena == self.env.arena else update.arena
             if self.pending_arena is not None:
-                self._notify("Arena file changed", f"{self.watcher.path}: reloads at the next episode")
+                self._notify("Arena file fixed" if fixed else "Arena file changed",
+                             f"{self.watcher.path}: reloads at the next episode", replaces="arena")
+            elif fixed:
+                self._notify("Arena file fixed", f"{self.watcher.path}: the same arena as the one running",
+                             replaces="arena")
         self._publish_panel()
 
     def _write_recordings(self) -> None:

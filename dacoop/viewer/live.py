@@ -33,7 +33,7 @@ import viser
 
 from dacoop.sim.env import Snapshot
 from dacoop.viewer.panel import q_grid_html, status_markdown
-from dacoop.viewer.scene import CAMERA_FOV_RAD, LAYERS, Frame, SceneView, top_down_camera
+from dacoop.viewer.scene import CAMERA_FOV_RAD, LAYERS, Frame, SceneView, legend_html, top_down_camera
 from dacoop.viewer.teleop import HOTKEYS, TURN_STEP_RAD
 
 MAX_FPS = 30.0
@@ -180,6 +180,8 @@ class Renderer:
             for layer in LAYERS:
                 box = gui.add_checkbox(LAYER_LABELS[layer], initial_value=self.shown[layer])
                 box.on_update(lambda event, layer=layer: self._request(layer, event.target.value))
+        with gui.add_folder("Legend", order=7, expand_by_default=False):
+            gui.add_html(legend_html())
 
     def _request(self, layer: str, visible: bool) -> None:
         self._changes.put((layer, bool(visible)))

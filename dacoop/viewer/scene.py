@@ -78,6 +78,34 @@ class Frame:
     """(2,) the point it steers to, if one was clicked."""
 
 
+LEGEND = (
+    (PURSUER, "pursuer (the white triangle: its heading)"),
+    (CAPTURED, "a pursuer that has captured: it stops, and repels the others (a virtual obstacle)"),
+    (EVADER_COLOR, "evader; its thin ring: the capture distance (0.2 m, 0.3 m after the first capture)"),
+    (WALL, "walls and obstacles"),
+    (FORCE_COLORS["F_a"], "F_a, attraction to the evader (unit length)"),
+    (FORCE_COLORS["F_r"], "F_r, obstacle repulsion (0.4 m a unit, capped at 1 m)"),
+    (FORCE_COLORS["F_in"], "F_in, teammates"),
+    (FORCE_COLORS["F"], "F, the heading the pursuer follows"),
+    (WALL_FOLLOW_BY_HEADING, "ring: wall following by its heading"),
+    (WALL_FOLLOW_BY_TEAMMATES, "ring: wall following by its teammates (|F_in| at least B)"),
+    (TELEOP, "thick ring: the agent under teleop; small mark: its clicked target"),
+    (TRAIL_PURSUER, "pursuers' trails"),
+    (TRAIL_EVADER, "the evader's trail"),
+    (SENSING, "sensing range, 2 m (off by default)"),
+)
+"""Every colour and mark the arena view draws, in the words of the panel's legend."""
+
+
+def legend_html() -> str:
+    """The legend as HTML: a swatch of each colour and what it marks."""
+    rows = "".join(
+        f'<div style="display:flex;align-items:center;gap:0.5em;margin:0.15em 0">'
+        f'<span style="flex:none;width:1em;height:1em;border-radius:0.2em;background:rgb{color}"></span>'
+        f'<span>{text}</span></div>' for color, text in LEGEND)
+    return f'<div style="font-size:0.8em">{rows}</div>'
+
+
 def top_down_camera(arena: Arena) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
     """(position, look_at) of a camera with CAMERA_FOV_RAD that sees the whole arena from above."""
     width, height = arena.size_m
