@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import json
 import signal
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -43,3 +45,22 @@ def make_arena(obstacles=(), size=(3.6, 5.0), pursuer_region=((0.2, 3.4), (0.2, 
 @pytest.fixture
 def empty_arena() -> Arena:
     return make_arena()
+
+
+DATA = Path(__file__).resolve().parent / "data"
+
+
+def reference_cases(name: str) -> list[dict]:
+    """The cases of tests/data/NAME (a copy of shared/reference/vectors, which ship with the tests)."""
+    return json.loads((DATA / name).read_text())["cases"]
+
+
+def served_url(process) -> tuple[str, list[str]]:
+    """The address a `dacoop view` process prints, and the lines it printed until then."""
+    lines = []
+    while not any("open http://" in line for line in lines):
+        line = process.stdout.readline()
+        assert line, "the viewer exited: " + "".join(lines)
+        lines.append(line)
+    return lines[-1].split("open ")[1].split()[0], lines
+

@@ -2,17 +2,15 @@
 
 from __future__ import annotations
 
-import json
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from dacoop.sim.evader import MODES, EvaderDecision, EvaderState, evader_step, panic
 from dacoop.sim.params import EvaderParams
+from tests.conftest import reference_cases
 
-VECTORS = Path(__file__).resolve().parent / "data" / "evader_vectors.json"  # a copy of shared/reference/vectors
 PARAMS = EvaderParams()
 FAR_POINT = np.array([50.0, 50.0])  # an obstacle point far beyond every influence range
 
@@ -42,9 +40,7 @@ def step(position, pursuers, obstacle_point=FAR_POINT, state=None, rng=None):
 
 @pytest.fixture(scope="module")
 def cases() -> list[dict]:
-    if not VECTORS.exists():
-        pytest.skip(f"reference vectors not found at {VECTORS}")
-    return json.loads(VECTORS.read_text())["cases"]
+    return reference_cases("evader_vectors.json")
 
 
 def test_reference_vectors_reproduced(cases):

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.conftest import served_url
+
 REPO = Path(__file__).resolve().parent.parent
 
 
@@ -42,13 +44,8 @@ def test_the_smoke_recipe_leaves_a_policy_to_evaluate_and_watch(tmp_path):
     view = subprocess.Popen(cli + ["view", "--policy", policy, "--port", "0"], stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
     try:
-        lines = []
-        while not any("open http://" in line for line in lines):
-            line = view.stdout.readline()
-            assert line, "the viewer exited: " + "".join(lines)
-            lines.append(line)
+        url, lines = served_url(view)
         assert any("policy (smoke" in line for line in lines), lines
-        url = lines[-1].split("open ")[1].split()[0]
         with urllib.request.urlopen(url, timeout=10) as response:
             assert response.status == 200
         time.sleep(3.0)

@@ -2,17 +2,15 @@
 
 from __future__ import annotations
 
-import json
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from dacoop.sim.forces import ApfResult, apf_step, attractive, inter_individual, repulsion_gain, repulsive, wall_follow
 from dacoop.sim.params import ApfParams
+from tests.conftest import reference_cases
 
-VECTORS = Path(__file__).resolve().parent / "data" / "apf_vectors.json"  # a copy of shared/reference/vectors
 PARAMS = ApfParams()
 
 
@@ -25,9 +23,7 @@ def _scene_inputs(case: dict) -> tuple[np.ndarray, ...]:
 
 @pytest.fixture(scope="module")
 def scenes() -> list[dict]:
-    if not VECTORS.exists():
-        pytest.skip(f"reference vectors not found at {VECTORS}")
-    return json.loads(VECTORS.read_text())["cases"]
+    return reference_cases("apf_vectors.json")
 
 
 def test_reference_vectors_reproduced(scenes):

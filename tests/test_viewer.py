@@ -31,6 +31,7 @@ from dacoop.viewer.scene import CAMERA_FOV_RAD, Frame, force_arrows, heading_wxy
 from dacoop.viewer.settings import ViewerConfig
 from dacoop.viewer.teleop import ARRIVAL_M, TURN_STEP_RAD, Teleop, click_point
 from dacoop.viewer.watch import ArenaWatcher
+from tests.conftest import served_url
 
 REPO = Path(__file__).resolve().parent.parent
 
@@ -413,12 +414,7 @@ def test_view_command_prints_the_real_address():
     process = subprocess.Popen([sys.executable, "-c", code, "view", "--port", "0"], cwd=REPO,
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
-        lines = []
-        while not any("open http://" in line for line in lines):
-            line = process.stdout.readline()
-            assert line, "the viewer exited: " + "".join(lines)
-            lines.append(line)
-        url = lines[-1].split("open ")[1].split()[0]
+        url, _ = served_url(process)
         assert url.startswith("http://127.0.0.1:") and not url.endswith(":0")
         with urllib.request.urlopen(url, timeout=10) as response:
             assert response.status == 200 and b"<html" in response.read(2000).lower()
