@@ -48,15 +48,19 @@ def _open_regular(path: str | os.PathLike) -> int:
     return fd
 
 
+def _check_size(path: str | os.PathLike, fd: int, max_bytes: int | None) -> None:
+    size = os.fstat(fd).st_size
+    if max_bytes is not None and size > max_bytes:
+        raise UserFileError(path, f"cannot read: {size} bytes, more than the {max_bytes} this reads")
+
+
 def check_regular_file(path: str | os.PathLike, max_bytes: int | None = None) -> None:
     """Raise UserFileError unless `path` is a regular file (of at most max_bytes, if given)."""
     fd = _open_regular(path)
     try:
-        size = os.fstat(fd).st_size
+        _check_size(path, fd, max_bytes)
     finally:
         os.close(fd)
-    if max_bytes is not None and size > max_bytes:
-        raise UserFileError(path, f"cannot read: {size} bytes, more than the {max_bytes} this reads")
 
 
 def read_user_file(path: str | os.PathLike, max_bytes: int = MAX_FILE_BYTES) -> bytes:
@@ -64,8 +68,7 @@ def read_user_file(path: str | os.PathLike, max_bytes: int = MAX_FILE_BYTES) -> 
     fd = _open_regular(path)
     try:
         os.set_blocking(fd, True)
-        if os.fstat(fd).st_size > max_bytes:
-            raise UserFileError(path, f"cannot read: {os.fstat(fd).st_size} bytes, more than the {max_bytes} this reads")
+        _check_size(path, fd, max_bytes)
         with os.fdopen(fd, "rb", closefd=False) as f:
             data = f.read(max_bytes + 1)  # the file may grow while it is read
     except OSError as error:
@@ -121,7 +124,7 @@ def inside(folder: str | os.PathLike, name: str) -> Path:
     """folder / name, if that resolves to a place inside folder (links followed); otherwise
     ValueError: a name read from a file must not point elsewhere on disk."""
     base = Path(folder).resolve()
-    path = (base / name).resolve()
-    if not isinstance(name, str) or not name or not path.is_relative_to(base) or path == base:
+    path = (base / name).resolve() if isinstance(name, str) and name else base
+    if not path.is_relative_to(base) or path == base:
         raise ValueError(f"{name!r} is not a file inside {folder}")
     return path

@@ -168,15 +168,16 @@ def saved_state(run: str | Path, widths: list[int] | None = None) -> tuple[dict,
     try:
         loop = json.loads(read_user_text(path))
         files = loop.get("files") or state_files(None, widths or [])
-        named = [("learner", files["learner"])] + [(f"replays.{w}", name) for w, name in files["replays"].items()]
-        replays = {int(w): name for w, name in files["replays"].items()}
+        named = {"learner": files["learner"]} | {f"replays.{w}": name for w, name in files["replays"].items()}
+        widths_named = {int(w): f"replays.{w}" for w in files["replays"]}
     except UserFileError:
         raise
     except (ValueError, TypeError, KeyError, AttributeError) as error:
         raise ValueError(f"{path}: not a resume state ({type(error).__name__}: {error})") from None
-    for field, name in named:
+    resolved = {}
+    for field, name in named.items():
         try:
-            inside(folder, name)
-        except (TypeError, ValueError):
+            resolved[field] = inside(folder, name)
+        except ValueError:
             raise ValueError(f"{path}: files.{field} is {name!r}, not a file inside {folder}") from None
-    return loop, inside(folder, files["learner"]), {w: inside(folder, name) for w, name in replays.items()}
+    return loop, resolved["learner"], {width: resolved[field] for width, field in widths_named.items()}
