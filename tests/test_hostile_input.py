@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from dacoop.control.policy import CheckpointMismatch, load_policy
+from dacoop.control.policy import CheckpointMismatch, load_policy, resolve_policy
 from dacoop.files import MAX_FILE_BYTES, UserFileError, inside, read_user_file, safe_file_name
 from dacoop.learning.runs import RECIPES, TrainConfig
 from dacoop.learning.train import train
@@ -195,7 +195,7 @@ def test_non_finite_camera_intrinsics_are_refused_with_the_field_named(tmp_path,
 
 
 def _checkpoint(tmp_path: Path, change_metadata=None, change_network=None) -> Path:
-    data = torch.load(load_policy_path(), weights_only=True)
+    data = torch.load(resolve_policy("default"), weights_only=True)
     if change_metadata:
         change_metadata(data["metadata"])
     if change_network:
@@ -203,12 +203,6 @@ def _checkpoint(tmp_path: Path, change_metadata=None, change_network=None) -> Pa
     path = tmp_path / "bad.pt"
     torch.save(data, path)
     return path
-
-
-def load_policy_path() -> Path:
-    from dacoop.control.policy import resolve_policy
-
-    return resolve_policy("default")
 
 
 def test_non_finite_weights_are_refused(tmp_path):

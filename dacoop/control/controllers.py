@@ -87,7 +87,7 @@ class ControllerSpec:
             raise ValueError(f"the endgame planner acts through the safety shield, for a learned policy; "
                              f"the {self.kind} controller has none")
 
-    def build(self, shield: ShieldParams = ShieldParams(), endgame: EndgameParams = EndgameParams()):
+    def build(self, shield: ShieldParams = ShieldParams(), endgame: EndgameParams = EndgameParams()) -> Controller:
         """The controller, with these settings for the shield and the endgame planner where
         the spec asks for them (the robot loop tunes them to real robots)."""
         if self.kind == "apf":

@@ -17,7 +17,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from dacoop.control.controllers import ControllerSpec
+from dacoop.control.controllers import Controller, ControllerSpec
+from dacoop.sim.arena import Arena
 from dacoop.sim.env import PursuitEnv
 from dacoop.sim.params import WorldParams
 
@@ -44,7 +45,8 @@ def wilson_interval(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
 class EnvSpec:
     """How to build the evaluation environment (picklable, for workers)."""
 
-    arena: str = "training"
+    arena: str | Arena = "training"
+    """A shipped name, a file, or an Arena (a suite's generated arenas)."""
     n_pursuers: int | None = None
     mode: str = "eval"
     action_space: str = "dacoop"
@@ -141,7 +143,7 @@ class EvalResult:
         Path(path).write_text(json.dumps(data, indent=2) + "\n")
 
 
-def play_episode(env: PursuitEnv, controller, seed: int, view=None, caption: str = "") -> tuple[str, int, int]:
+def play_episode(env: PursuitEnv, controller: Controller, seed: int, view=None, caption: str = "") -> tuple[str, int, int]:
     """Play one episode to its end; return (outcome, steps, pursuers that had captured).
     view: an optional LiveView."""
     obs, _ = env.reset(seed=seed)

@@ -173,7 +173,7 @@ class NearestPoints:
         points = np.concatenate([run.points() for run in runs])
         if len(points) < k:
             raise ValueError(f"need at least {k} sample points, got {len(points)}")
-        self.runs, self.k = runs, k
+        self.k = k
         width, height = size_m
         self.cell_m = max(CELL_M, math.sqrt(width * height / MAX_CELLS))
         self.shape = (int(math.ceil(width / self.cell_m)), int(math.ceil(height / self.cell_m)))
