@@ -390,13 +390,14 @@ class PursuitEnv:
         # the evader's 10 nearest (only its nearest when that is beyond the influence range,
         # where all ten repel with zero).
         samples = self._samples
-        nearest = [samples.nearest(x, y) for x, y in positions.tolist()]
+        xy = positions.tolist()
+        nearest = [samples.nearest(x, y) for x, y in xy]
         self._zo = [complex(px, py) for px, py, _ in nearest[:n]]
         self._obstacle_distance = [d for _, _, d in nearest[:n]]
         ex, ey, evader_m = nearest[n]
         # (A captured evader stands still: it needs none.)
         within = evader_m < self.evader_params.influence_m and not self._any_captured
-        self._evader_points = samples.k_nearest(*positions[n].tolist()) if within else [(ex, ey)]
+        self._evader_points = samples.k_nearest(*xy[n]) if within else [(ex, ey)]
         self._zs = zs = as_complex(positions).tolist()
         z_evader = zs[n]
         self._evader_distance = [abs(z_evader - z) for z in zs[:n]]
