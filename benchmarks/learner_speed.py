@@ -31,12 +31,11 @@ import numpy as np
 import torch
 
 from dacoop.control.endgame import EndgameParams
-from dacoop.control.policy import HEAD_HIDDEN, HIDDEN, TEAMMATE_FEATURES, Policy, PolicyMetadata, load_policy
+from dacoop.control.policy import Policy, PolicyMetadata, QNetwork, load_policy
 from dacoop.control.shield import ShieldParams
 from dacoop.learning.learner import D3QNLearner
 from dacoop.learning.replay import PrioritizedReplay
-from dacoop.sim.observation import N_LOCAL, SLOT_SIZE, observation_size
-from dacoop.sim.params import N_ACTIONS
+from dacoop.sim.observation import N_LOCAL, observation_size
 
 BATCH = 128
 CAPACITY = 1_000_000
@@ -59,25 +58,28 @@ def full_replay(rng: np.random.Generator) -> PrioritizedReplay:
 
 
 def update_products() -> list[tuple[int, int, int]]:
-    """(m, k, n) of every matrix product in one update: the online network over s and s'
-    (2B rows), the target network over s' (B rows), and the backward pass over s (B rows)."""
+    """(m, k, n) of every matrix product in one update, walking the network's parts as the
+    learner does: the online network over s and s' (2B rows), the target network over s'
+    (B rows), and the backward pass over s (B rows)."""
+    parts = QNetwork().parts()
     slots = N_PURSUERS - 1
-    n_actions = N_ACTIONS
-
-    def forward(rows: int) -> list[tuple[int, int, int]]:
-        return [
-            (rows * slots, SLOT_SIZE, TEAMMATE_FEATURES), (rows, N_LOCAL + TEAMMATE_FEATURES, HIDDEN),
-            (rows, HIDDEN, 2 * HEAD_HIDDEN), (rows, HEAD_HIDDEN, n_actions), (rows, HEAD_HIDDEN, 1),
-        ]  # fmt: skip
-
-    backward = [
-        (n_actions, BATCH, HEAD_HIDDEN), (1, BATCH, HEAD_HIDDEN),  # output layers' weights
-        (BATCH, n_actions, HEAD_HIDDEN), (BATCH, 1, HEAD_HIDDEN),  # into the heads
-        (2 * HEAD_HIDDEN, BATCH, HIDDEN), (BATCH, 2 * HEAD_HIDDEN, HIDDEN),  # heads' first layer
-        (HIDDEN, BATCH, N_LOCAL + TEAMMATE_FEATURES), (BATCH, HIDDEN, TEAMMATE_FEATURES),  # trunk
-        (TEAMMATE_FEATURES, BATCH * slots, SLOT_SIZE),  # teammate layer
-    ]  # fmt: skip
-    return forward(2 * BATCH) + forward(BATCH) + backward
+    # (rows per batch row, in, out) of each product the forward pass makes; the heads' first
+    # layers run as one.
+    first_advantage, first_value = parts.advantage[0], parts.value[0]
+    layers = [(slots, layer.in_features, layer.out_features) for layer in parts.teammate]
+    layers += [(1, layer.in_features, layer.out_features) for layer in parts.trunk]
+    layers.append((1, first_advantage.in_features, first_advantage.out_features + first_value.out_features))
+    layers += [(1, layer.in_features, layer.out_features) for layer in parts.advantage[1:] + parts.value[1:]]
+    forward = [(rows * per_row, k, n) for rows in (2 * BATCH, BATCH) for per_row, k, n in layers]
+    weight_grads = [(n, BATCH * per_row, k) for per_row, k, n in layers]
+    # Every layer passes its gradient on to its input but the first teammate layer, and the
+    # trunk's first layer only to its teammate features.
+    input_grads = [(BATCH * per_row, n, k) for per_row, k, n in layers]
+    del input_grads[0]
+    trunk_first = len(parts.teammate) - 1
+    per_row, n, k = input_grads[trunk_first]
+    input_grads[trunk_first] = (per_row, n, k - N_LOCAL)
+    return forward + weight_grads + input_grads
 
 
 def products_us() -> float:

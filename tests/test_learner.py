@@ -10,9 +10,10 @@ import warnings
 import numpy as np
 import pytest
 import torch
+from torch import nn
 
-from dacoop.control.policy import Policy, PolicyMetadata, QNetwork
-from dacoop.learning.learner import D3QNLearner, double_dqn_target
+from dacoop.control.policy import NumpyWeights, Policy, PolicyMetadata, QNetwork
+from dacoop.learning.learner import D3QNLearner, autograd_loss, double_dqn_target
 from dacoop.learning.replay import Batch
 
 
@@ -36,18 +37,6 @@ def random_batch(rng: np.random.Generator, n: int = 32, width: int = 9) -> tuple
     return batch, rng.random(n).astype(np.float32)
 
 
-def reference_loss(online: QNetwork, target: QNetwork, batch: Batch, weights: np.ndarray, discount: float):
-    """The spec's loss through autograd on the network's own forward: (loss, td)."""
-    obs, next_obs = torch.from_numpy(batch.obs), torch.from_numpy(batch.next_obs)
-    q = online(obs).gather(1, torch.from_numpy(batch.actions).unsqueeze(1)).squeeze(1)
-    with torch.no_grad():
-        y = double_dqn_target(
-            torch.from_numpy(batch.rewards), torch.from_numpy(batch.dones), online(next_obs), target(next_obs), discount
-        )
-    td = q - y
-    return (torch.from_numpy(weights) * td.square()).mean(), td
-
-
 def test_double_dqn_target_hand_computed():
     rewards = torch.tensor([1.0, 2.0, -1.0])
     dones = torch.tensor([0.0, 1.0, 0.0])
@@ -58,15 +47,31 @@ def test_double_dqn_target_hand_computed():
     torch.testing.assert_close(target, torch.tensor([19.0, 2.0, -5.5]))
 
 
+class DeeperNetwork(QNetwork):
+    """QNetwork with a layer added to every part, as a change of design would: the numpy copy
+    and the hand-written gradient must follow from the parts alone."""
+
+    def __init__(self):
+        super().__init__()
+        self.teammate = nn.Sequential(nn.Linear(2, 16), nn.ReLU(), nn.Linear(16, 32))
+        self.trunk = nn.Sequential(nn.Linear(5 + 32, 48), nn.ReLU(), nn.Linear(48, 40))
+        self.advantage = nn.Sequential(nn.Linear(40, 24), nn.ReLU(), nn.Linear(24, 20), nn.ReLU(), nn.Linear(20, 24))
+        self.value = nn.Sequential(nn.Linear(40, 12), nn.ReLU(), nn.Linear(12, 8), nn.ReLU(), nn.Linear(8, 1))
+
+
+NETWORKS = {"QNetwork": QNetwork, "deeper": DeeperNetwork}
+
+
+@pytest.mark.parametrize("network", NETWORKS)
 @pytest.mark.parametrize("width", [5, 9, 13])
-def test_gradient_matches_autograd(width):
+def test_gradient_matches_autograd(width, network):
     torch.manual_seed(width)
-    net = QNetwork()
+    net = NETWORKS[network]()
     reference = copy.deepcopy(net)
     learner = D3QNLearner(net, gamma=0.95)
     batch, weights = random_batch(np.random.default_rng(width), width=width)
     td, loss = learner.compute_gradients(batch, weights)
-    ref_loss, ref_td = reference_loss(reference, reference, batch, weights, 0.95)
+    ref_loss, ref_td = autograd_loss(reference, reference, batch, weights, 0.95)
     ref_loss.backward()
     assert loss == pytest.approx(ref_loss.item(), rel=1e-6)
     np.testing.assert_allclose(td, ref_td.detach().numpy(), atol=1e-6)
@@ -74,6 +79,16 @@ def test_gradient_matches_autograd(width):
     for name, p in reference.named_parameters():
         expected = p.grad if p.grad is not None else torch.zeros_like(p)  # no slots: no teammate grad
         torch.testing.assert_close(grads[name], expected, atol=1e-7, rtol=1e-5, msg=name)
+
+
+@pytest.mark.parametrize("width", [5, 13])
+def test_the_numpy_copy_of_a_deeper_network_is_the_same_function(width):
+    torch.manual_seed(width)
+    net = DeeperNetwork()
+    obs = torch.randn(7, width)
+    with torch.no_grad():
+        expected = net(obs).numpy()
+    np.testing.assert_allclose(NumpyWeights.of(net).forward(obs.numpy()), expected, atol=1e-5)
 
 
 def test_updates_match_torch_adam_and_autograd():
@@ -86,7 +101,7 @@ def test_updates_match_torch_adam_and_autograd():
     for _ in range(5):
         batch, weights = random_batch(rng)
         td, loss = learner.update(batch, weights)
-        ref_loss, ref_td = reference_loss(reference, frozen_target, batch, weights, 0.99)
+        ref_loss, ref_td = autograd_loss(reference, frozen_target, batch, weights, 0.99)
         optimizer.zero_grad()
         ref_loss.backward()
         optimizer.step()

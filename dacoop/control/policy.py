@@ -25,7 +25,7 @@ import os
 import pickle
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -76,6 +76,12 @@ class QNetwork(nn.Module):
     Each teammate slot goes through Linear(2, 128) + ReLU and the slot features are
     averaged, so the same weights serve 3 or 6 pursuers. A pursuer alone (no slots) gets
     zero features, the value the mean takes as it has nothing to average.
+
+    This class is the one definition of the network: the numpy copy (NumpyWeights) and the
+    learner's hand-written gradient walk its parts (``parts()``), so a layer added to a part
+    here reaches both. ``teammate`` and ``trunk`` are a Linear, or a Sequential of Linear and
+    ReLU layers, with a ReLU after every Linear; each head is a Sequential of two or more
+    Linear layers with a ReLU between them.
     """
 
     def __init__(self, n_actions: int = N_ACTIONS):
@@ -88,6 +94,9 @@ class QNetwork(nn.Module):
         )
         self.value = nn.Sequential(nn.Linear(HIDDEN, HEAD_HIDDEN), nn.ReLU(), nn.Linear(HEAD_HIDDEN, 1))
 
+    def parts(self) -> NetworkParts:
+        return NetworkParts(*(_linears(m) for m in (self.teammate, self.trunk, self.advantage, self.value)))
+
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         """Q-values (B, n_actions) of observations (B, 5 + 2k)."""
         batch, width = obs.shape
@@ -96,29 +105,46 @@ class QNetwork(nn.Module):
             slots = obs[:, N_LOCAL:].reshape(batch, k, SLOT_SIZE)
             features = torch.relu(self.teammate(slots)).mean(dim=1)
         else:
-            features = obs.new_zeros(batch, TEAMMATE_FEATURES)
+            features = obs.new_zeros(batch, self.parts().teammate[-1].out_features)
         hidden = torch.relu(self.trunk(torch.cat([obs[:, :N_LOCAL], features], dim=1)))
         return dueling_combine(self.value(hidden), self.advantage(hidden))
+
+
+class NetworkParts(NamedTuple):
+    """QNetwork's Linear layers, part by part, in the order they run."""
+
+    teammate: list[nn.Linear]
+    trunk: list[nn.Linear]
+    advantage: list[nn.Linear]
+    value: list[nn.Linear]
+
+
+def _linears(part: nn.Module) -> list[nn.Linear]:
+    layers = [part] if isinstance(part, nn.Linear) else [m for m in part.modules() if isinstance(m, nn.Linear)]
+    if not layers:
+        raise TypeError(f"a QNetwork part has no Linear layer: {part}")
+    return layers
 
 
 @dataclass(frozen=True)
 class NumpyWeights:
     """The network's weights as float32 numpy arrays, laid out for x @ W (in, out).
 
-    The two heads' first layers are joined side by side into one matrix, and their second
-    layers and the dueling combination into another: Q = V + A - mean(A) is linear in the
-    head's hidden units, so it folds into the last matrix.
+    The two heads run as one: their first layers side by side in one matrix, their later
+    layers block-diagonal, and their last layers with the dueling combination folded in:
+    Q = V + A - mean(A) is linear in the heads' last hidden units, so it is one matrix.
     """
 
-    teammate_w: np.ndarray
-    teammate_b: np.ndarray
+    teammate: tuple[tuple[np.ndarray, np.ndarray], ...]
+    """(W, b) of each teammate layer, a ReLU after each."""
     trunk_local_w: np.ndarray
     trunk_features_w: np.ndarray
+    """The trunk's first weight split by input: the local numbers' rows, the features' rows."""
     trunk_b: np.ndarray
-    head_w: np.ndarray
-    head_b: np.ndarray
-    q_w: np.ndarray
-    q_b: np.ndarray
+    trunk: tuple[tuple[np.ndarray, np.ndarray], ...]
+    """The trunk's later layers, a ReLU after each."""
+    head: tuple[tuple[np.ndarray, np.ndarray], ...]
+    """Both heads' layers joined, a ReLU between them; the last gives the Q-values."""
 
     @classmethod
     def of(cls, network: QNetwork) -> NumpyWeights:
@@ -128,26 +154,35 @@ class NumpyWeights:
         def b(layer: nn.Linear) -> np.ndarray:
             return layer.bias.detach().cpu().numpy().astype(np.float64)
 
-        adv1, adv2 = network.advantage[0], network.advantage[2]
-        val1, val2 = network.value[0], network.value[2]
-        trunk_w = w(network.trunk)
+        def f32(*arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+            return tuple(np.ascontiguousarray(a, dtype=np.float32) for a in arrays)
+
+        parts = network.parts()
+        if len(parts.advantage) != len(parts.value) or len(parts.value) < 2:
+            raise ValueError("NumpyWeights joins the two heads: they must have the same depth, at least 2")
+        head = [f32(np.concatenate([w(parts.advantage[0]), w(parts.value[0])], axis=1),
+                    np.concatenate([b(parts.advantage[0]), b(parts.value[0])]))]  # fmt: skip
+        for adv, val in zip(parts.advantage[1:-1], parts.value[1:-1]):
+            joined = np.zeros((adv.in_features + val.in_features, adv.out_features + val.out_features))
+            joined[: adv.in_features, : adv.out_features] = w(adv)
+            joined[adv.in_features :, adv.out_features :] = w(val)
+            head.append(f32(joined, np.concatenate([b(adv), b(val)])))
+        adv, val = parts.advantage[-1], parts.value[-1]
         # Q_j = V + A_j - mean(A) for each action j: advantage columns centred, value added to all.
         q_w = np.concatenate(
-            [w(adv2) - w(adv2).mean(axis=1, keepdims=True), np.repeat(w(val2), network.n_actions, axis=1)]
+            [w(adv) - w(adv).mean(axis=1, keepdims=True), np.repeat(w(val), network.n_actions, axis=1)]
         )
-        q_b = b(adv2) - b(adv2).mean() + b(val2)
-        arrays = dict(
-            teammate_w=w(network.teammate),
-            teammate_b=b(network.teammate),
-            trunk_local_w=trunk_w[:N_LOCAL],
-            trunk_features_w=trunk_w[N_LOCAL:],
-            trunk_b=b(network.trunk),
-            head_w=np.concatenate([w(adv1), w(val1)], axis=1),
-            head_b=np.concatenate([b(adv1), b(val1)]),
-            q_w=q_w,
-            q_b=q_b,
+        head.append(f32(q_w, b(adv) - b(adv).mean() + b(val)))
+        first, *rest = parts.trunk
+        first_w = w(first)
+        return cls(
+            teammate=tuple(f32(w(layer), b(layer)) for layer in parts.teammate),
+            trunk_local_w=f32(first_w[:N_LOCAL])[0],
+            trunk_features_w=f32(first_w[N_LOCAL:])[0],
+            trunk_b=f32(b(first))[0],
+            trunk=tuple(f32(w(layer), b(layer)) for layer in rest),
+            head=tuple(head),
         )
-        return cls(**{name: np.ascontiguousarray(a, dtype=np.float32) for name, a in arrays.items()})
 
     def forward(self, obs: np.ndarray) -> np.ndarray:
         """Q-values (N, n_actions) float32, the same function as QNetwork.forward."""
@@ -155,12 +190,15 @@ class NumpyWeights:
         k = teammate_count(width)
         hidden = obs[:, :N_LOCAL] @ self.trunk_local_w + self.trunk_b
         if k:
-            slots = obs[:, N_LOCAL:].reshape(n * k, SLOT_SIZE)
-            features = np.maximum(slots @ self.teammate_w + self.teammate_b, 0.0)
-            hidden += (features.reshape(n, k, TEAMMATE_FEATURES).sum(axis=1) / k) @ self.trunk_features_w
+            features = obs[:, N_LOCAL:].reshape(n * k, SLOT_SIZE)
+            for w, b in self.teammate:
+                features = np.maximum(features @ w + b, 0.0)
+            hidden += (features.reshape(n, k, -1).sum(axis=1) / k) @ self.trunk_features_w
         np.maximum(hidden, 0.0, out=hidden)
-        head = np.maximum(hidden @ self.head_w + self.head_b, 0.0)
-        return head @ self.q_w + self.q_b
+        for w, b in self.trunk + self.head[:-1]:
+            hidden = np.maximum(hidden @ w + b, 0.0)
+        w, b = self.head[-1]
+        return hidden @ w + b
 
 
 def action_table(action_space: str) -> tuple[tuple[float, float], ...]:

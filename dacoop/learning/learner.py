@@ -12,9 +12,11 @@ network's parameters live in one flat buffer (the QNetwork modules' parameters a
 of it), the gradient of this one loss is computed layer by layer into one flat gradient,
 and Adam is one fused kernel on the flat buffers. The online network runs on s and s' in
 one pass, as only the s rows are differentiated. The gradient is a pure function of
-tensors, so D3QNLearner(compile=True) can hand it to torch.compile whole.
-tests/test_learner.py checks the gradient against autograd through QNetwork.forward, the
-definition, and the Adam step against torch.optim.Adam.
+tensors, so D3QNLearner(compile=True) can hand it to torch.compile whole. The layers are
+found by walking QNetwork's parts, as its numpy copy finds them. autograd_loss is the same
+loss in its readable form, through autograd on QNetwork.forward: tests/test_learner.py checks
+the gradient against it (for QNetwork and for a network with a layer added to every part),
+and the Adam step against torch.optim.Adam.
 
 Before training on a CPU call torch.set_flush_denormal(True) (see _Adam), and
 torch.set_num_threads(1) unless the machine's other cores are idle: batches this small
@@ -23,6 +25,7 @@ gain little from a second core and lose much when it is busy.
 
 from __future__ import annotations
 
+import copy
 import warnings
 from dataclasses import dataclass
 from typing import Any
@@ -30,7 +33,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from dacoop.control.policy import HEAD_HIDDEN, QNetwork, dueling_combine, teammate_count
+from dacoop.control.policy import QNetwork, dueling_combine, teammate_count
 from dacoop.learning.replay import Batch
 from dacoop.sim.observation import N_LOCAL, SLOT_SIZE
 
@@ -55,50 +58,71 @@ def double_dqn_target(
     return rewards + discount * (1.0 - dones) * next_q_target.gather(1, best).squeeze(1)
 
 
+def autograd_loss(online: QNetwork, target: QNetwork, batch: Batch, weights: np.ndarray, discount: float):
+    """The update's loss in its readable form, through autograd on QNetwork.forward:
+    (loss, TD errors). The hand-written gradient below must equal its gradient, and the
+    tests check that it does; use it to change the loss, then write the gradient out."""
+    obs, next_obs = torch.from_numpy(batch.obs), torch.from_numpy(batch.next_obs)
+    q = online(obs).gather(1, torch.from_numpy(batch.actions).unsqueeze(1)).squeeze(1)
+    with torch.no_grad():
+        y = double_dqn_target(
+            torch.from_numpy(batch.rewards), torch.from_numpy(batch.dones), online(next_obs), target(next_obs), discount
+        )
+    td = q - y
+    return (torch.from_numpy(weights) * td.square()).mean(), td
+
+
+Linear = tuple[torch.Tensor, torch.Tensor]
+"""A layer's weight (out, in) and bias (out,), as views of a flat buffer."""
+
+
 def _parameter_order(network: QNetwork) -> list[tuple[str, torch.nn.Parameter]]:
-    """The network's parameters in flat-buffer order: both heads' first layers adjacent
-    (weights, then biases), so together they are one contiguous Linear(128, 128)."""
-    named = dict(network.named_parameters())
-    order = [
-        "teammate.weight", "teammate.bias", "trunk.weight", "trunk.bias",
-        "advantage.0.weight", "value.0.weight", "advantage.0.bias", "value.0.bias",
-        "advantage.2.weight", "advantage.2.bias", "value.2.weight", "value.2.bias",
-    ]  # fmt: skip
-    return [(name, named[name]) for name in order]
+    """The network's parameters in flat-buffer order, walking its parts: both heads' first
+    layers adjacent (weights, then biases), so together they are one Linear over the trunk."""
+    names = {id(p): name for name, p in network.named_parameters()}
+    parts = network.parts()
+    first_advantage, first_value = parts.advantage[0], parts.value[0]
+    params = [p for layer in parts.teammate + parts.trunk for p in (layer.weight, layer.bias)]
+    params += [first_advantage.weight, first_value.weight, first_advantage.bias, first_value.bias]
+    params += [p for layer in parts.advantage[1:] + parts.value[1:] for p in (layer.weight, layer.bias)]
+    return [(names[id(p)], p) for p in params]
 
 
 @dataclass(frozen=True)
 class _Layers:
     """Views of a flat buffer (parameters or their gradient) as the network's layers."""
 
-    teammate_w: torch.Tensor
-    teammate_b: torch.Tensor
-    trunk_w: torch.Tensor
-    trunk_b: torch.Tensor
-    head_w: torch.Tensor
-    """(128, 128): rows 0-63 the advantage stream's first layer, rows 64-127 the value's."""
-    head_b: torch.Tensor
-    advantage_w: torch.Tensor
-    advantage_b: torch.Tensor
-    value_w: torch.Tensor
-    value_b: torch.Tensor
+    teammate: tuple[Linear, ...]
+    trunk: tuple[Linear, ...]
+    head: Linear
+    """Both heads' first layers as one: the advantage's rows first, then the value's."""
+    advantage: tuple[Linear, ...]
+    value: tuple[Linear, ...]
+    """Each head's later layers."""
 
     @classmethod
     def of(cls, flat: torch.Tensor, network: QNetwork) -> tuple[_Layers, dict[str, torch.Tensor]]:
         """The layers and the named parameter-shaped views of flat, laid out for network."""
-        views, offsets, offset = {}, {}, 0
+        views, offset = {}, 0
         for name, p in _parameter_order(network):
-            views[name], offsets[name] = flat[offset : offset + p.numel()].view(p.shape), offset
+            views[id(p)] = flat[offset : offset + p.numel()].view(p.shape), name
             offset += p.numel()
-        # Both heads' first layers as one (128, in) weight and (128,) bias.
-        head_w = flat[offsets["advantage.0.weight"] : offsets["advantage.0.bias"]].view(2 * HEAD_HIDDEN, -1)
-        head_b = flat[offsets["advantage.0.bias"] : offsets["advantage.2.weight"]]
+
+        def linear(layer: torch.nn.Linear) -> Linear:
+            return views[id(layer.weight)][0], views[id(layer.bias)][0]
+
+        parts = network.parts()
+        (advantage_w, advantage_b), (value_w, value_b) = linear(parts.advantage[0]), linear(parts.value[0])
+        # Adjacent in flat (_parameter_order), so one view spans both.
+        start = advantage_w.storage_offset() - flat.storage_offset()
+        head_w = flat[start : start + advantage_w.numel() + value_w.numel()].view(-1, advantage_w.shape[1])
+        start = advantage_b.storage_offset() - flat.storage_offset()
+        head_b = flat[start : start + advantage_b.numel() + value_b.numel()]
         layers = cls(
-            views["teammate.weight"], views["teammate.bias"], views["trunk.weight"], views["trunk.bias"],
-            head_w, head_b, views["advantage.2.weight"], views["advantage.2.bias"],
-            views["value.2.weight"], views["value.2.bias"],
+            tuple(map(linear, parts.teammate)), tuple(map(linear, parts.trunk)), (head_w, head_b),
+            tuple(map(linear, parts.advantage[1:])), tuple(map(linear, parts.value[1:])),
         )  # fmt: skip
-        return layers, views
+        return layers, {name: view for view, name in views.values()}
 
 
 def _flatten(network: QNetwork) -> tuple[torch.Tensor, _Layers]:
@@ -115,31 +139,55 @@ def _flatten(network: QNetwork) -> tuple[torch.Tensor, _Layers]:
 
 @dataclass
 class _Activations:
-    """What the backward pass needs from the forward pass over the first rows."""
+    """What the backward pass needs from the forward pass: each layer's input (for a layer
+    after a ReLU, that ReLU's output), and the teammate layers' last output."""
 
-    slots: torch.Tensor
-    teammate: torch.Tensor
-    trunk_in: torch.Tensor
-    trunk: torch.Tensor
+    teammate: list[torch.Tensor]
+    teammate_out: torch.Tensor
+    trunk: list[torch.Tensor]
     head: torch.Tensor
+    advantage: list[torch.Tensor]
+    value: list[torch.Tensor]
+
+
+def _linear(layer: Linear, x: torch.Tensor) -> torch.Tensor:
+    weight, bias = layer
+    return torch.addmm(bias, x, weight.t())
+
+
+def _relu_layers(layers: tuple[Linear, ...], x: torch.Tensor, inputs: list[torch.Tensor]) -> torch.Tensor:
+    """x through each layer and a ReLU, each layer's input appended to inputs."""
+    for layer in layers:
+        inputs.append(x)
+        x = torch.relu(_linear(layer, x))
+    return x
+
+
+def _head_layers(layers: tuple[Linear, ...], x: torch.Tensor, inputs: list[torch.Tensor]) -> torch.Tensor:
+    """x through each layer, a ReLU between them, each layer's input appended to inputs."""
+    for i, layer in enumerate(layers):
+        inputs.append(x)
+        x = _linear(layer, x) if i == len(layers) - 1 else torch.relu(_linear(layer, x))
+    return x
 
 
 def _forward(p: _Layers, obs: torch.Tensor) -> tuple[torch.Tensor, _Activations]:
     """QNetwork.forward, step by step, keeping the activations."""
     n, width = obs.shape
     k = teammate_count(width)
-    slots = obs[:, N_LOCAL:].reshape(n * k, SLOT_SIZE)
-    teammate = torch.relu(torch.addmm(p.teammate_b, slots, p.teammate_w.t()))
+    teammate, trunk, advantage, value = [], [], [], []
+    teammate_out = _relu_layers(p.teammate, obs[:, N_LOCAL:].reshape(n * k, SLOT_SIZE), teammate)
     if k:
-        features = teammate.view(n, k, -1).sum(dim=1).mul_(1.0 / k)
+        features = teammate_out.view(n, k, -1).sum(dim=1).mul_(1.0 / k)
     else:
-        features = obs.new_zeros(n, p.teammate_b.numel())
-    trunk_in = torch.cat([obs[:, :N_LOCAL], features], dim=1)
-    trunk = torch.relu(torch.addmm(p.trunk_b, trunk_in, p.trunk_w.t()))
-    head = torch.relu(torch.addmm(p.head_b, trunk, p.head_w.t()))
-    advantage = torch.addmm(p.advantage_b, head[:, :HEAD_HIDDEN], p.advantage_w.t())
-    value = torch.addmm(p.value_b, head[:, HEAD_HIDDEN:], p.value_w.t())
-    return dueling_combine(value, advantage), _Activations(slots, teammate, trunk_in, trunk, head)
+        features = obs.new_zeros(n, p.teammate[-1][1].numel())
+    head_in = _relu_layers(p.trunk, torch.cat([obs[:, :N_LOCAL], features], dim=1), trunk)
+    head = torch.relu(_linear(p.head, head_in))
+    split = p.advantage[0][0].shape[1]
+    q = dueling_combine(
+        _head_layers(p.value, head[:, split:], value), _head_layers(p.advantage, head[:, :split], advantage)
+    )
+    return q, _Activations(teammate, teammate_out, trunk, head_in, advantage, value)
 
 
 def _relu_backward(d_out: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
@@ -147,29 +195,57 @@ def _relu_backward(d_out: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
     return torch.ops.aten.threshold_backward(d_out, out, 0.0)
 
 
+def _head_backward(
+    layers: tuple[Linear, ...], inputs: list[torch.Tensor], d: torch.Tensor, grads: list[torch.Tensor]
+) -> torch.Tensor:
+    """Through a head's layers backwards from d loss / d its output; each layer's (weight,
+    bias) gradient goes to grads, last layer first. Returns d loss / d (the head's first ReLU input)."""
+    for (weight, _), x in zip(reversed(layers), reversed(inputs)):
+        grads += [d.sum(dim=0), d.t() @ x]
+        d = _relu_backward(d @ weight, x)  # every head layer's input is a ReLU's output
+    return d
+
+
+def _relu_backward_layers(
+    layers: tuple[Linear, ...], inputs: list[torch.Tensor], out: torch.Tensor, d: torch.Tensor,
+    grads: list[torch.Tensor],
+) -> torch.Tensor:  # fmt: skip
+    """Through layers each followed by a ReLU, backwards from d loss / d the last ReLU's
+    output out; gradients to grads, last layer first. Returns d loss / d the first layer's
+    output before its ReLU (what the first layer's input gets is the caller's to compute)."""
+    for i in reversed(range(len(layers))):
+        d = _relu_backward(d, out)
+        grads += [d.sum(dim=0), d.t() @ inputs[i]]
+        if i:
+            d, out = d @ layers[i][0], inputs[i]
+    return d
+
+
 def _backward(
     p: _Layers, act: _Activations, n: int, d_advantage: torch.Tensor, d_value: torch.Tensor
 ) -> torch.Tensor:
     """d loss / d parameters as one flat buffer, given d loss / d (advantage, value) for
     the first n rows of the forward pass behind act."""
-    head, trunk, trunk_in = act.head[:n], act.trunk[:n], act.trunk_in[:n]
-    d_head = _relu_backward(torch.cat([d_advantage @ p.advantage_w, d_value @ p.value_w], dim=1), head)
-    d_trunk = _relu_backward(d_head @ p.head_w, trunk)
-    k = len(act.slots) // len(act.trunk)
+    k = len(act.teammate[0]) // len(act.head)
+    advantage, value = [], []
+    d_head = torch.cat([
+        _head_backward(p.advantage, [x[:n] for x in act.advantage], d_advantage, advantage),
+        _head_backward(p.value, [x[:n] for x in act.value], d_value, value),
+    ], dim=1)  # fmt: skip
+    head_in = act.head[:n]
+    trunk: list[torch.Tensor] = []
+    d_trunk = _relu_backward_layers(p.trunk, [x[:n] for x in act.trunk], head_in, d_head @ p.head[0], trunk)
+    teammate: list[torch.Tensor] = []
     if k:
         # The mean spreads each feature's gradient equally over the k slots.
-        d_features = (d_trunk @ p.trunk_w[:, N_LOCAL:]).mul_(1.0 / k)
-        teammate = act.teammate[: n * k]
-        d_teammate = _relu_backward(d_features.repeat_interleave(k, dim=0), teammate)
-        teammate_w, teammate_b = d_teammate.t() @ act.slots[: n * k], d_teammate.sum(dim=0)
+        d_features = (d_trunk @ p.trunk[0][0][:, N_LOCAL:]).mul_(1.0 / k).repeat_interleave(k, dim=0)
+        inputs = [x[: n * k] for x in act.teammate]
+        _relu_backward_layers(p.teammate, inputs, act.teammate_out[: n * k], d_features, teammate)
     else:
-        teammate_w, teammate_b = torch.zeros_like(p.teammate_w), torch.zeros_like(p.teammate_b)
+        teammate = [torch.zeros_like(t) for layer in reversed(p.teammate) for t in reversed(layer)]
     grads = (
-        teammate_w, teammate_b, d_trunk.t() @ trunk_in, d_trunk.sum(dim=0),
-        d_head.t() @ trunk, d_head.sum(dim=0),
-        d_advantage.t() @ head[:, :HEAD_HIDDEN], d_advantage.sum(dim=0),
-        d_value.t() @ head[:, HEAD_HIDDEN:], d_value.sum(dim=0),
-    )  # fmt: skip
+        teammate[::-1] + trunk[::-1] + [d_head.t() @ head_in, d_head.sum(dim=0)] + advantage[::-1] + value[::-1]
+    )
     return torch.cat([g.reshape(-1) for g in grads])
 
 
@@ -273,7 +349,7 @@ class D3QNLearner:
             )
         self.device = torch.device(device)
         self.online = (network if network is not None else QNetwork()).to(self.device)
-        self.target = QNetwork(self.online.n_actions).to(self.device).requires_grad_(False)
+        self.target = copy.deepcopy(self.online).requires_grad_(False)
         self._flat, self._layers = _flatten(self.online)
         self._target_flat, self._target_layers = _flatten(self.target)
         self._target_flat.copy_(self._flat)
