@@ -32,6 +32,16 @@ def _arena_generate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _arena_schema(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from dacoop.sim.arena import write_schema
+
+    write_schema(args.out)
+    print(f"wrote {args.out}: the arena JSON Schema; a file beside it may say \"$schema\": \"./{Path(args.out).name}\"")
+    return 0
+
+
 def _eval(args: argparse.Namespace) -> int:
     from dacoop.control.controllers import spec_from_args
     from dacoop.control.evaluate import EnvSpec, EvaluationInterrupted, evaluate
@@ -162,6 +172,10 @@ def build_parser() -> argparse.ArgumentParser:
     generate.add_argument("--family", choices=FAMILIES, help="kind of obstacles (default: drawn from the seed)")
     generate.add_argument("--out", type=output_file, required=True, help="arena JSON file to write")
     generate.set_defaults(run=_arena_generate)
+    schema = arena.add_parser("schema", help="write the arena files' JSON Schema, for editors")
+    schema.add_argument("--out", type=output_file, default="arena.schema.json",
+                        help="file to write (default: arena.schema.json here)")
+    schema.set_defaults(run=_arena_schema)
 
     ev = sub.add_parser("eval", help="evaluate a controller or a learned policy over many episodes")
     add_controller_arguments(ev, "policy", "default: the learned policy given by --policy")

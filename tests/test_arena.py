@@ -477,3 +477,22 @@ def test_module_command_line_checks_files(tmp_path):
         "arenas/training.json: ok — training, 3.6 x 5.0 m, 5 obstacles, 3 pursuers (fits up to 9)",
         f"{bad}: error: input should be an object",
     ]
+
+
+def test_a_copied_arena_is_told_its_schema_path_is_gone_and_how_to_write_one(tmp_path):
+    copy = tmp_path / "mine" / "training.json"
+    copy.parent.mkdir()
+    copy.write_text((ARENAS / "training.json").read_text())
+    out = io.StringIO()
+    assert check_files([str(copy)], out) == 0  # a warning, not an error: the arena loads
+    ok, warning = out.getvalue().splitlines()
+    assert ok.startswith(f"{copy}: ok")
+    assert warning.startswith(f"{copy}: warning: $schema './arena.schema.json' is not a file beside it")
+    assert f"dacoop arena schema --out {copy.parent / 'arena.schema.json'}" in warning
+    run = subprocess.run([sys.executable, "-m", "dacoop.cli", "arena", "schema", "--out", str(copy.parent / "arena.schema.json")],
+                         capture_output=True, text=True, timeout=60)
+    assert run.returncode == 0, run.stderr
+    assert json.loads((copy.parent / "arena.schema.json").read_text()) == arena_schema()
+    out = io.StringIO()
+    assert check_files([str(copy)], out) == 0
+    assert len(out.getvalue().splitlines()) == 1

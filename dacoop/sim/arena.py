@@ -531,7 +531,17 @@ def check_files(paths: Sequence[str], out: TextIO | None = None) -> int:
                 print(f"{path}: error: {field}: {reason}" if field else f"{path}: error: {reason}", file=out)
         else:
             print(f"{path}: ok — {arena_summary(arena)}", file=out)
+            if arena.schema_path and Path(path).is_file() and not (Path(path).parent / arena.schema_path).is_file():
+                # A file copied out of arenas/ keeps a relative path that no longer leads anywhere.
+                print(f"{path}: warning: $schema {arena.schema_path!r} is not a file beside it, so editors "
+                      f"cannot check it; write one with `dacoop arena schema --out "
+                      f"{Path(path).parent / SCHEMA_FILE}`, or drop the field", file=out)
     return int(failed)
+
+
+def write_schema(path: str | Path) -> None:
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    Path(path).write_text(json.dumps(arena_schema(), indent=2) + "\n", encoding="utf-8")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -542,7 +552,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help=f"write the schema (default: {_SOURCE_ARENAS / SCHEMA_FILE}) and exit")
     args = parser.parse_args(argv)
     if args.write_schema:
-        Path(args.write_schema).write_text(json.dumps(arena_schema(), indent=2) + "\n", encoding="utf-8")
+        write_schema(args.write_schema)
         print(f"wrote {args.write_schema}")
         return 0
     if not args.files:
