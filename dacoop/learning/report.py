@@ -1,11 +1,13 @@
-"""Turn training runs and evaluations into docs/results.md and its PNG figures.
+"""Turn training runs and evaluations into a results page (results.md) and its PNG figures.
 
 Reads each run's metrics.jsonl (the greedy evaluations of its checkpoints) and the JSON
 files written by `dacoop eval --json` (named LABEL-ARENA-N.json, LABEL one of policy, d3qn,
 shield_policy, shield_d3qn (the same through the safety shield), endgame_policy, endgame_d3qn
 (through the shield with the endgame planner), modified). Usage:
 
-    dacoop report --run DACOOP=runs/fast-s0 --evals runs/eval --out docs [--ablation runs/ablate/ablation.json]
+    dacoop report --run DACOOP=runs/fast-s0 --evals runs/eval --out report [--ablation runs/ablate/ablation.json]
+
+The project's own tables (docs/generated/) are made by scripts/report_docs.py.
 """
 
 from __future__ import annotations
@@ -221,14 +223,14 @@ def pct(summary: dict | None) -> str:
 
 
 def add_report_parser(subparsers) -> None:
-    parser = subparsers.add_parser("report", help="turn runs and evaluations into docs/results.md with figures")
+    parser = subparsers.add_parser("report", help="turn runs and evaluations into a results page with figures")
     parser.add_argument("--run", dest="runs", action="append", type=_labelled_run, default=[],
                         help="LABEL=RUN_FOLDER (repeatable)")
     parser.add_argument("--evals", default="runs/eval", help="folder of `dacoop eval --json` files")
     parser.add_argument("--ablation", help="ablation.json written by scripts/ablate_fast.py")
     parser.add_argument("--out", default="report",
                         help="folder for results.md and its figures (default ./report; the project's own "
-                             "docs/results.md is made with --out docs)")
+                             "tables, docs/generated/, are made by scripts/report_docs.py)")
     parser.set_defaults(run=report)
 
 
