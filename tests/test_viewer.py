@@ -24,6 +24,7 @@ from dacoop.control.controllers import FixedApf, controller_spec
 from dacoop.sim.env import PursuitEnv
 from dacoop.viewer.app import Viewer
 from dacoop.viewer.cli import add_replay_parser, add_view_arguments, add_view_parser
+from dacoop.viewer.commands import COMMANDS
 from dacoop.viewer.live import LiveView
 from dacoop.viewer.panel import WatchedEpisodes, q_grid_html, status_markdown
 from dacoop.viewer.recording import Recording, RecordingError, load_recording, recording_html, save_recording
@@ -310,20 +311,20 @@ def test_teleop_episode_is_counted_and_recorded_as_such(viewer):
     viewer.commands.put(("pause",))
     first = viewer.stats.episodes[0]
     assert first.teleop and first.outcome in ("success", "collision", "timeout")
-    wait_until(lambda: len(viewer.saved) >= 2, timeout_s=20.0, what="the recording")
-    npz = next(p for p in viewer.saved if p.suffix == ".npz")
+    wait_until(lambda: len(viewer.writer.saved) >= 2, timeout_s=20.0, what="the recording")
+    npz = next(p for p in viewer.writer.saved if p.suffix == ".npz")
     recording = load_recording(npz)
     assert recording.info["teleop"] and recording.info["outcome"] == first.outcome and recording.info["seed"] == 7
     assert len(recording.frames) == first.steps + 1
-    assert next(p for p in viewer.saved if p.suffix == ".html").stat().st_size > 100_000
+    assert next(p for p in viewer.writer.saved if p.suffix == ".html").stat().st_size > 100_000
 
 
 def test_save_button_writes_the_running_episode(viewer):
     for _ in range(3):
         viewer.commands.put(("step",))
     viewer.commands.put(("save", None))
-    wait_until(lambda: len(viewer.saved) == 2, what="the saved files")
-    npz, html = viewer.saved
+    wait_until(lambda: len(viewer.writer.saved) == 2, what="the saved files")
+    npz, html = viewer.writer.saved
     assert npz.name.startswith("training-seed7-") and npz.suffix == ".npz" and html.suffix == ".html"
     recording = load_recording(npz)
     assert [f.snapshot.step for f in recording.frames] == [0, 1, 2, 3] and recording.info["outcome"] is None
@@ -335,7 +336,7 @@ def test_setup_commands_rebuild_the_environment(viewer):
     viewer.commands.put(("pursuers", 99))  # does not fit: reported, nothing changes
     viewer.commands.put(("arena", "validation"))
     wait_until(lambda: viewer.env.arena.name == "validation", what="the validation arena")
-    assert viewer.env.n == 5 and viewer.gui_pursuers.value == 5
+    assert viewer.env.n == 5 and viewer.controls.pursuers.value == 5
     viewer.commands.put(("take", "pursuer 4"))
     viewer.commands.put(("pursuers", 2))
     wait_until(lambda: viewer.env.n == 2, what="two pursuers")
@@ -476,7 +477,7 @@ def test_learned_policies_drive_the_viewer_and_show_their_q_values(tmp_path):
 def test_the_shield_checkbox_turns_the_shield_on_for_the_learned_policies():
     viewer = Viewer(ViewerConfig(port=0, seed=3))  # the shipped policies
     try:
-        assert viewer.gui_shield.visible and not viewer.gui_shield.value
+        assert viewer.controls.shield.visible and not viewer.controls.shield.value
         assert "shield" not in viewer.controller.name
         viewer.start()
         viewer.commands.put(("pause",))
@@ -488,9 +489,9 @@ def test_the_shield_checkbox_turns_the_shield_on_for_the_learned_policies():
         viewer.commands.put(("controller", "d3qn"))
         viewer.commands.put(("controller", "apf"))
         # The APF has no actions to rank: the checkbox goes.
-        wait_until(lambda: viewer.kind == "apf" and not viewer.gui_shield.visible, what="the APF controller")
+        wait_until(lambda: viewer.kind == "apf" and not viewer.controls.shield.visible, what="the APF controller")
         viewer.commands.put(("controller", "d3qn"))
-        wait_until(lambda: viewer.kind == "d3qn" and viewer.gui_shield.visible, what="the D3QN baseline")
+        wait_until(lambda: viewer.kind == "d3qn" and viewer.controls.shield.visible, what="the D3QN baseline")
         assert "shield" in viewer.controller.name
     finally:
         viewer.close()
@@ -499,7 +500,7 @@ def test_the_shield_checkbox_turns_the_shield_on_for_the_learned_policies():
 def test_the_endgame_checkbox_plans_through_the_shield_and_says_who_follows_the_plan():
     viewer = Viewer(ViewerConfig(port=0, seed=3))
     try:
-        assert viewer.gui_endgame.visible and not viewer.gui_endgame.value
+        assert viewer.controls.endgame.visible and not viewer.controls.endgame.value
         viewer.start()
         viewer.commands.put(("pause",))
         viewer.commands.put(("endgame", True))
@@ -508,7 +509,7 @@ def test_the_endgame_checkbox_plans_through_the_shield_and_says_who_follows_the_
         viewer.controller.planned = (2,)  # as after a step with P2 on its way in
         assert "**endgame**: P2 on the planned way in" in viewer._panel_text()
         viewer.commands.put(("controller", "apf"))
-        wait_until(lambda: viewer.kind == "apf" and not viewer.gui_endgame.visible, what="the APF controller")
+        wait_until(lambda: viewer.kind == "apf" and not viewer.controls.endgame.visible, what="the APF controller")
     finally:
         viewer.close()
 
@@ -518,7 +519,7 @@ def test_the_endgame_checkbox_plans_through_the_shield_and_says_who_follows_the_
 
 def _refusal(viewer, source: str) -> str:
     with pytest.raises(ValueError) as error:
-        viewer._cmd_arena(source)
+        COMMANDS["arena"](viewer, source)
     return str(error.value).replace(repr(source), "SOURCE")
 
 
@@ -537,9 +538,9 @@ def test_the_arena_box_opens_only_shipped_arenas_and_allowed_folders(viewer, tmp
     message = next(iter(refusals.values()))
     assert "not an arena this viewer may open" in message and "aws" not in message
     assert viewer.env.arena.name == "training"
-    viewer._cmd_arena("validation")  # a shipped name
+    COMMANDS["arena"](viewer, "validation")  # a shipped name
     assert viewer.env.arena.name == "validation"
-    viewer._cmd_arena(str(REPO / "arenas" / "gap-left.json"))  # a file in the shipped arenas' folder
+    COMMANDS["arena"](viewer, str(REPO / "arenas" / "gap-left.json"))  # a file in the shipped arenas' folder
     assert viewer.env.arena.name == "gap-left"
 
 
@@ -552,12 +553,12 @@ def test_allow_dir_and_the_started_arenas_folder_may_be_opened(tmp_path):
         (folder / f"{name}.json").write_text(json.dumps(data))
     viewer = Viewer(ViewerConfig(arena=str(mine / "lab.json"), port=0, controller="apf", allow_dirs=(str(other),)))
     try:
-        viewer._cmd_arena(str(other / "lab2.json"))
+        COMMANDS["arena"](viewer, str(other / "lab2.json"))
         assert viewer.env.arena.name == "lab2"
-        viewer._cmd_arena(str(mine / "lab.json"))
+        COMMANDS["arena"](viewer, str(mine / "lab.json"))
         assert viewer.env.arena.name == "lab"
         with pytest.raises(ValueError, match="not an arena this viewer may open"):
-            viewer._cmd_arena(str(tmp_path / "lab3.json"))
+            COMMANDS["arena"](viewer, str(tmp_path / "lab3.json"))
     finally:
         viewer.close()
 
@@ -573,10 +574,10 @@ def test_a_recording_of_an_arena_named_with_dots_and_slashes_stays_in_its_folder
     try:
         viewer.commands.put(("pause",))
         viewer.commands.put(("save", None))
-        wait_until(lambda: len(viewer.saved) == 2, what="the saved files")
+        wait_until(lambda: len(viewer.writer.saved) == 2, what="the saved files")
     finally:
         viewer.close()
-    for saved in viewer.saved:
+    for saved in viewer.writer.saved:
         assert saved.resolve().parent == (tmp_path / "rec").resolve()
         assert saved.name.startswith("tmp_x_escaped-seed0-")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["arenas", "rec"]

@@ -10,12 +10,15 @@ Snapshots equal the recorded ones, so `dacoop replay` draws them with the live v
 `recording_html` plays the frames through a private, unconnected viser server while viser's
 scene serializer records the messages, and returns viser's standalone page: the whole browser
 client and the episode in one file that plays offline, at the episode's own pace.
+`EpisodeWriter` saves both files on a thread of its own, so the viewer never waits for a disk.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import queue
+import threading
 import zipfile
 from dataclasses import dataclass, field, fields
 from pathlib import Path
@@ -159,3 +162,41 @@ def save_episode(directory: str | os.PathLike, stem: str, recording: Recording, 
         page.write_text(recording_html(recording), encoding="utf-8")
         paths.append(page)
     return paths
+
+
+class EpisodeWriter:
+    """Writes episodes with save_episode, one after another, on its own thread; `saved` lists the
+    files written. Each failure (and each save a client asked for) is reported with `notify`,
+    the files written last in the `last_saved` Markdown handle."""
+
+    def __init__(self, notify, last_saved):
+        self.saved: list[Path] = []
+        self._notify, self._last_saved = notify, last_saved
+        self._jobs: queue.Queue = queue.Queue()
+        self._thread = threading.Thread(target=self._run, name="dacoop-viewer-writer", daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def save(self, directory: str | os.PathLike, stem: str, recording: Recording, client_id: int | None = None) -> None:
+        """Queue the episode for writing; client_id is the browser to tell when it is written."""
+        self._jobs.put((directory, stem, recording, client_id))
+
+    def close(self) -> None:
+        """Write what is queued (up to 30 s), then stop."""
+        if self._thread.ident is not None:
+            self._jobs.put(None)
+            self._thread.join(timeout=30.0)
+
+    def _run(self) -> None:
+        while (job := self._jobs.get()) is not None:
+            directory, stem, recording, client_id = job
+            try:
+                paths = save_episode(directory, stem, recording)
+            except Exception as error:  # a full disk or a bad directory must not stop the viewer
+                self._notify("Could not save the episode", f"{type(error).__name__}: {error}", client_id, "red")
+                continue
+            self.saved.extend(paths)
+            if client_id is not None:
+                self._notify("Episode saved", "\n".join(str(p) for p in paths), client_id)
+            self._last_saved.content = "Last saved: " + ", ".join(f"`{p}`" for p in paths)

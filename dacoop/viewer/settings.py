@@ -1,6 +1,7 @@
-"""What `dacoop view` can be started with: speeds, controllers, checkpoints, the ViewerConfig.
+"""What `dacoop view` can be started with: speeds, controllers, checkpoints, the ViewerConfig,
+and `build_controller`, which makes the controller they name.
 
-Plain data with no viser import, so the command line can offer the choices cheaply.
+No viser import, so the command line can offer the choices cheaply.
 """
 
 from __future__ import annotations
@@ -8,11 +9,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from dacoop.control.controllers import ControllerSpec
+
 SPEEDS = {"0.1x": 0.1, "0.25x": 0.25, "0.5x": 0.5, "1x": 1.0, "2x": 2.0, "5x": 5.0, "10x": 10.0, "max": math.inf}
 """Simulated time per wall time; "max" steps as fast as the machine goes."""
 CONTROLLER_NAMES = {"policy": "learned policy (DACOOP)", "apf": "fixed APF", "modified-apf": "modified APF",
                "d3qn": "D3QN baseline"}
 """Controller keys (the --controller choices) and their names in the browser."""
+APF_KINDS = ("apf", "modified-apf")
+"""The keys with (eta, lambda) parameters; the others are learned policies."""
 DEFAULT_POLICY = "default"
 """Checkpoint of the shipped DACOOP policy, as `dacoop.control.controllers.ControllerSpec` names it."""
 D3QN_POLICY = "d3qn"
@@ -49,3 +54,30 @@ class ViewerConfig:
     port: int = 8080
     end_pause_s: float = 1.5
     """How long a finished episode stays on screen before the next starts (0 at "max" speed)."""
+
+
+def build_controller(kind: str, config: ViewerConfig, eta: float, lam: float):
+    """(controller, env action space) for a CONTROLLER_NAMES key; learned kinds may raise anything."""
+    if kind in APF_KINDS:
+        return ControllerSpec(kind=kind, eta=eta, lam=lam).build(), "dacoop"
+    if kind not in CONTROLLER_NAMES:
+        raise ValueError(f"unknown controller {kind!r}; choose one of {', '.join(CONTROLLER_NAMES)}")
+    spec = ControllerSpec(kind="policy", policy=config.policy if kind == "policy" else config.d3qn_policy,
+                          shield=config.shield, endgame=config.endgame)
+    controller, action_space = spec.build(), spec.action_space()
+    wanted = "dacoop" if kind == "policy" else "heading"
+    if action_space != wanted:
+        raise ValueError(f"checkpoint {spec.policy!r} acts in the {action_space!r} action space, "
+                         f"{CONTROLLER_NAMES[kind]} needs {wanted!r}")
+    return controller, action_space
+
+
+def learned_controllers(config: ViewerConfig) -> tuple[dict, dict[str, str]]:
+    """The learned controllers that load, and why each other one does not."""
+    built, unavailable = {}, {}
+    for kind in ("policy", "d3qn"):
+        try:
+            built[kind] = build_controller(kind, config, config.eta, config.lam)
+        except Exception as error:  # a missing module, file or a mismatched checkpoint alike
+            unavailable[kind] = f"{type(error).__name__}: {error}"
+    return built, unavailable
