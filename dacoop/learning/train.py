@@ -1,7 +1,8 @@
 """Training: D3QN with prioritised replay, one network shared by all pursuers (spec section 7).
 
 The whole loop reads top to bottom in ``train``: seeding, environments, network, replay,
-then episodes. Two recipes:
+then episodes, whose steps (act, store, end_episode, learn) are the methods of ``_Loop``.
+Two recipes:
 
 - ``paper``: the authors' settings: one environment, a 1e6 replay that must fill before
   learning starts, 1000 updates after each episode, epsilon 1 -> 0.01 over 4000 of 8000
@@ -31,6 +32,7 @@ import time
 import warnings
 from collections import deque
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -262,147 +264,223 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
     # Only now, with all of the saved state read and checked, is the run folder touched.
     if resume and (changes or saved.out != config.out):
         (run / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
-    policy = Policy(learner.online, _metadata(config, state, None))
-    nstep = NStep(recipe.n_step, recipe.gamma)
     metrics = _Metrics(run, state.episodes)
     if changes:
         metrics.write({"changed": changes, "episode": state.episodes})
 
-    def start(e: int) -> np.ndarray:
-        obs, _ = envs[e].reset(seed=int(state.rng.integers(2**63)))
-        nstep.drop(e)
-        return obs
+    loop = _Loop(config, envs, learner, replays, state, metrics, progress, view, compile)
+    goal = recipe.episodes if stop_after_episodes is None else min(recipe.episodes, stop_after_episodes)
+    while state.episodes < goal:
+        loop.start_block(goal)
+        while loop.in_flight:
+            epsilon = linear(recipe.epsilon_start, recipe.epsilon_end, state.episodes / recipe.epsilon_decay_episodes)
+            steps = loop.act(epsilon)
+            transitions = loop.store(steps)
+            for step in steps:
+                if step.ended:
+                    loop.end_episode(step, epsilon)
+            loop.learn(transitions)
+            loop.show_progress(epsilon)
+        loop.end_block()
+    save_checkpoint(run / "last.pt", learner.online, _metadata(config, state, None))
+    loop.close()
+    return run
 
-    def stored() -> int:
-        return sum(len(replay) for replay in replays.values())
 
-    def learn(count: int) -> None:
-        nonlocal loss
+class _Step(NamedTuple):
+    """One environment's step: the observations it started from, the actions taken, and what env.step returned."""
+
+    env: int
+    obs: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    next_obs: np.ndarray
+    info: dict
+    ended: bool
+
+
+class _Loop:
+    """What the training loop carries from step to step, and the steps that train() takes in turn."""
+
+    def __init__(self, config: TrainConfig, envs: list[PursuitEnv], learner: D3QNLearner,
+                 replays: dict[int, PrioritizedReplay], state: _State, metrics: _Metrics, progress: bool, view,
+                 compile: bool):
+        self.config, self.recipe, self.run, self.envs = config, config.recipe, Path(config.out), envs
+        self.learner, self.replays, self.widths = learner, replays, sorted(replays)
+        self.state, self.metrics, self.view, self.compile = state, metrics, view, compile
+        self.policy = Policy(learner.online, _metadata(config, state, None))
+        self.nstep = NStep(self.recipe.n_step, self.recipe.gamma)
+        self.shield = ShieldParams() if config.shield else None
+        self.recent: deque = deque(maxlen=100)
+        self.loss, self.last_t, self.last_updates = float("nan"), time.perf_counter(), learner.updates
+        self.session_start, self.wall_at_start = time.perf_counter(), state.wall_s
+        self.bar = tqdm(total=self.recipe.episodes, initial=state.episodes, disable=not progress, unit="ep",
+                        dynamic_ncols=True)
+        self.obs: list = [None] * self.recipe.n_envs
+        self.running: list[bool] = []
+        self.in_flight = self.block_end = 0
+
+    def start_block(self, goal: int) -> None:
+        """Start a block of episodes. A block ends with every environment at an episode boundary,
+        where the resume state is saved: environments that finish late in a block wait for the others."""
+        state, n_envs = self.state, self.recipe.n_envs
+        self.block_end = min(goal, (state.episodes // self.config.state_every + 1) * self.config.state_every)
+        self.running = [e < self.block_end - state.episodes for e in range(n_envs)]
+        for e in range(n_envs):
+            if self.running[e]:
+                self.start(e)
+        self.in_flight = sum(self.running)
+
+    def start(self, e: int) -> None:
+        self.obs[e], _ = self.envs[e].reset(seed=int(self.state.rng.integers(2**63)))
+        self.nstep.drop(e)
+
+    def act(self, epsilon: float) -> list[_Step]:
+        """One step of each running environment."""
+        live = [e for e in range(self.recipe.n_envs) if self.running[e]]
+        actions, q_values = {}, {}
+        for w in self.widths:  # one forward pass for all the pursuers of each team size
+            group = [e for e in live if self.envs[e].observation_size == w]
+            if group:
+                q = self.policy.q_values(np.concatenate([self.obs[e] for e in group]))
+                chosen = epsilon_greedy(q, epsilon, self.state.rng)
+                actions.update(zip(group, np.split(chosen, len(group))))
+                q_values.update(zip(group, np.split(q, len(group))))
+        steps = []
+        for e in live:
+            env, a = self.envs[e], actions[e]
+            if self.shield is None:
+                next_obs, rewards, terminated, truncated, info = env.step(a)
+            else:  # the replay stores the actions taken
+                safe, (next_obs, rewards, terminated, truncated, info) = shielded_step(env, q_values[e], self.shield, a)
+                a = safe.actions
+            if self.view is not None and e == live[0] and self.view.wants_frame():
+                self.view.publish(env.snapshot(), f"training: episode {self.state.episodes + 1}, epsilon {epsilon:.2f}")
+            steps.append(_Step(e, self.obs[e], a, rewards, next_obs, info, terminated or truncated))
+            self.obs[e] = next_obs
+            self.state.env_steps += 1
+        return steps
+
+    def store(self, steps: list[_Step]) -> dict[int, list[tuple]]:
+        """The steps' scaled rewards, through the n-step windows: returns the transitions
+        that these complete, by observation width, for learn() to add to the replays."""
+        transitions: dict[int, list] = {w: [] for w in self.widths}
+        reward_std, clip = self.state.reward_std, self.recipe.reward_clip
+        for step in steps:
+            acted = np.flatnonzero(step.info["active"])
+            reward_std.update(step.rewards[acted])
+            scaled = np.clip(step.rewards / reward_std.std, -clip, clip)
+            width_rows = transitions[self.envs[step.env].observation_size]
+            for i in acted:
+                width_rows += self.nstep.add((step.env, i), step.obs[i], step.actions[i], scaled[i], step.next_obs[i],
+                                             step.info["newly_captured"][i])
+        return transitions
+
+    def end_episode(self, step: _Step, epsilon: float) -> None:
+        """An episode's metrics, per-episode updates and checkpoint; then its environment
+        starts the next one, unless the block's last episodes are all under way."""
+        state, recipe = self.state, self.recipe
+        state.episodes += 1
+        self.in_flight -= 1
+        self.recent.append(step.info["outcome"] == "success")
+        self.metrics.write({
+            "episode": state.episodes, "outcome": step.info["outcome"], "steps": step.info["step"],
+            "epsilon": round(epsilon, 4), "loss": None if math.isnan(self.loss) else round(self.loss, 5),
+            "updates": self.learner.updates, "replay": self.stored(), "wall_s": round(self.wall_s(), 1)})
+        self.bar.update(1)
+        if recipe.updates_per_episode and self.stored() >= recipe.learning_starts:
+            self.update(recipe.updates_per_episode)
+        if state.episodes % self.config.checkpoint_every == 0:
+            state.wall_s = self.wall_s()
+            _checkpoint(self.run, self.config, self.policy, state, self.metrics)
+        if state.episodes + self.in_flight < self.block_end:
+            self.start(step.env)
+            self.in_flight += 1
+        else:
+            self.running[step.env] = False
+
+    def learn(self, transitions: dict[int, list[tuple]]) -> None:
+        """A step's transitions into the replays, then the recipe's updates for the step."""
+        # They go in only after end_episode, whose metrics and per-episode updates therefore
+        # see the replays as they were before the step.
+        for w, new in transitions.items():
+            if new:
+                o, a, r, o2, d = zip(*new)
+                self.replays[w].add_batch(np.array(o), np.array(a), np.array(r, dtype=np.float32), np.array(o2),
+                                          np.array(d, dtype=np.float32))
+        recipe, state = self.recipe, self.state
+        if recipe.updates_per_step and self.stored() >= recipe.learning_starts:
+            state.update_credit += recipe.updates_per_step
+            count = int(state.update_credit)
+            state.update_credit -= count
+            self.update(count)
+
+    def update(self, count: int) -> None:
+        """count updates of the learner, each on a batch from the replays."""
+        recipe, learner, state = self.recipe, self.learner, self.state
         beta = linear(recipe.beta_start, recipe.beta_end, state.episodes / recipe.episodes)
         if recipe.lr_end is not None:
             learner.set_learning_rate(linear(recipe.lr, recipe.lr_end, state.episodes / recipe.episodes))
         refreshes = learner.updates // ACT_REFRESH_UPDATES
-        if learner.updates == 0 and compile and count:
-            say("compiling the learner's update (once, about 10-40 s)")
+        if learner.updates == 0 and self.compile and count:
+            self.say("compiling the learner's update (once, about 10-40 s)")
         for _ in range(count):
-            replay = replays[widths[0]]
-            if len(widths) > 1:  # each batch from one team size, drawn in proportion to its share
-                shares = np.array([len(replays[w]) for w in widths], dtype=float)
-                replay = replays[widths[state.rng.choice(len(widths), p=shares / shares.sum())]]
+            replay = self.replays[self.widths[0]]
+            if len(self.widths) > 1:  # each batch from one team size, drawn in proportion to its share
+                shares = np.array([len(self.replays[w]) for w in self.widths], dtype=float)
+                replay = self.replays[self.widths[state.rng.choice(len(self.widths), p=shares / shares.sum())]]
             indices, batch, weights = replay.sample(recipe.batch_size, beta, state.rng)
-            td, loss = learner.update(batch, weights)
+            td, self.loss = learner.update(batch, weights)
             replay.update_priorities(indices, td)
         # The acting copy of the weights lags by up to ACT_REFRESH_UPDATES: copying them
         # costs more than an update. Nothing acts during a burst of updates (the paper's
         # 1000 after an episode), so the copy is made once, after it.
         if learner.updates // ACT_REFRESH_UPDATES > refreshes:
-            policy.refresh()
+            self.policy.refresh()
         if refreshes == 0 and learner.updates:
-            say("")
+            self.say("")
 
-    def say(phase: str) -> None:
-        """What the run is doing when it is not playing episodes, beside the progress bar."""
-        bar.set_description_str(phase, refresh=True)
+    def show_progress(self, epsilon: float) -> None:
+        now = time.perf_counter()
+        if now - self.last_t <= 2.0:
+            return
+        if self.stored() < self.recipe.learning_starts:
+            self.say(f"filling the replay before learning: {self.stored()} of {self.recipe.learning_starts}")
+        updates_per_s = (self.learner.updates - self.last_updates) / (now - self.last_t)
+        self.bar.set_postfix(success=f"{100 * np.mean(self.recent):.0f}%" if self.recent else "-",
+                             eps=f"{epsilon:.2f}", loss=f"{self.loss:.3f}", upd_s=f"{updates_per_s:.0f}",
+                             refresh=False)
+        self.last_t, self.last_updates = now, self.learner.updates
 
-    shield = ShieldParams() if config.shield else None
-    goal = recipe.episodes if stop_after_episodes is None else min(recipe.episodes, stop_after_episodes)
-    recent: deque = deque(maxlen=100)
-    loss, last_t, last_updates = float("nan"), time.perf_counter(), learner.updates
-    session_start, wall_at_start = time.perf_counter(), state.wall_s
-    bar = tqdm(total=recipe.episodes, initial=state.episodes, disable=not progress, unit="ep", dynamic_ncols=True)
-    obs: list = [None] * recipe.n_envs
-    while state.episodes < goal:
-        # A block of episodes ends with every environment at an episode boundary, where the
-        # resume state is saved: environments that finish late in a block wait for the others.
-        block_end = min(goal, (state.episodes // config.state_every + 1) * config.state_every)
-        running = [e < block_end - state.episodes for e in range(recipe.n_envs)]
-        for e in range(recipe.n_envs):
-            if running[e]:
-                obs[e] = start(e)
-        in_flight = sum(running)
-        while in_flight:
-            epsilon = linear(recipe.epsilon_start, recipe.epsilon_end, state.episodes / recipe.epsilon_decay_episodes)
-            live = [e for e in range(recipe.n_envs) if running[e]]
-            actions, q_values = {}, {}
-            for w in widths:  # one forward pass for all the pursuers of each team size
-                group = [e for e in live if envs[e].observation_size == w]
-                if group:
-                    q = policy.q_values(np.concatenate([obs[e] for e in group]))
-                    chosen = epsilon_greedy(q, epsilon, state.rng)
-                    actions.update(zip(group, np.split(chosen, len(group))))
-                    q_values.update(zip(group, np.split(q, len(group))))
-            rows: dict[int, list] = {w: [] for w in widths}
-            for e in live:
-                a = actions[e]
-                if shield is None:
-                    next_obs, rewards, terminated, truncated, info = envs[e].step(a)
-                else:  # the replay stores the actions taken
-                    safe, (next_obs, rewards, terminated, truncated, info) = shielded_step(envs[e], q_values[e], shield, a)
-                    a = safe.actions
-                if view is not None and e == live[0] and view.wants_frame():
-                    view.publish(envs[e].snapshot(), f"training: episode {state.episodes + 1}, epsilon {epsilon:.2f}")
-                acted = np.flatnonzero(info["active"])
-                state.reward_std.update(rewards[acted])
-                scaled = np.clip(rewards / state.reward_std.std, -recipe.reward_clip, recipe.reward_clip)
-                width_rows = rows[envs[e].observation_size]
-                for i in acted:
-                    width_rows += nstep.add((e, i), obs[e][i], a[i], scaled[i], next_obs[i], info["newly_captured"][i])
-                obs[e] = next_obs
-                state.env_steps += 1
-                if not (terminated or truncated):
-                    continue
-                state.episodes += 1
-                in_flight -= 1
-                recent.append(info["outcome"] == "success")
-                metrics.write({
-                    "episode": state.episodes, "outcome": info["outcome"], "steps": info["step"],
-                    "epsilon": round(epsilon, 4), "loss": None if math.isnan(loss) else round(loss, 5),
-                    "updates": learner.updates, "replay": stored(),
-                    "wall_s": round(wall_at_start + time.perf_counter() - session_start, 1)})
-                bar.update(1)
-                if recipe.updates_per_episode and stored() >= recipe.learning_starts:
-                    learn(recipe.updates_per_episode)
-                if state.episodes % config.checkpoint_every == 0:
-                    state.wall_s = wall_at_start + time.perf_counter() - session_start
-                    _checkpoint(run, config, policy, state, metrics)
-                if state.episodes + in_flight < block_end:
-                    obs[e] = start(e)
-                    in_flight += 1
-                else:
-                    running[e] = False
-            for w, new in rows.items():
-                if new:
-                    o, a, r, o2, d = zip(*new)
-                    replays[w].add_batch(np.array(o), np.array(a), np.array(r, dtype=np.float32), np.array(o2),
-                                         np.array(d, dtype=np.float32))
-            if recipe.updates_per_step and stored() >= recipe.learning_starts:
-                state.update_credit += recipe.updates_per_step
-                count = int(state.update_credit)
-                state.update_credit -= count
-                learn(count)
-            now = time.perf_counter()
-            if now - last_t > 2.0:
-                if stored() < recipe.learning_starts:
-                    say(f"filling the replay before learning: {stored()} of {recipe.learning_starts}")
-                bar.set_postfix(success=f"{100 * np.mean(recent):.0f}%" if recent else "-", eps=f"{epsilon:.2f}",
-                                loss=f"{loss:.3f}", upd_s=f"{(learner.updates - last_updates) / (now - last_t):.0f}",
-                                refresh=False)
-                last_t, last_updates = now, learner.updates
-        state.wall_s = wall_at_start + time.perf_counter() - session_start
+    def end_block(self) -> None:
+        """Save the resume state, every environment being at an episode boundary."""
+        state = self.state
+        state.wall_s = self.wall_s()
         # A resumed run acts with the saved weights, so the uninterrupted one must too.
-        policy.refresh()
-        if state.episodes == recipe.episodes and state.episodes % config.checkpoint_every:
+        self.policy.refresh()
+        if state.episodes == self.recipe.episodes and state.episodes % self.config.checkpoint_every:
             # Every run ends with an evaluated checkpoint (and so best.pt and progress.png),
             # however short; saved in the state, so a resumed run knows its best.
-            say("evaluating the last checkpoint")
-            _checkpoint(run, config, policy, state, metrics)
-            say("")
-        metrics.flush()
-        _save_state(run, state, learner, replays)
-    save_checkpoint(run / "last.pt", learner.online, _metadata(config, state, None))
-    bar.close()
-    metrics.close()
-    return run
+            self.say("evaluating the last checkpoint")
+            _checkpoint(self.run, self.config, self.policy, state, self.metrics)
+            self.say("")
+        self.metrics.flush()
+        _save_state(self.run, state, self.learner, self.replays)
+
+    def close(self) -> None:
+        self.bar.close()
+        self.metrics.close()
+
+    def stored(self) -> int:
+        return sum(len(replay) for replay in self.replays.values())
+
+    def wall_s(self) -> float:
+        """Training time over all of the run's sessions."""
+        return self.wall_at_start + time.perf_counter() - self.session_start
+
+    def say(self, phase: str) -> None:
+        """What the run is doing when it is not playing episodes, beside the progress bar."""
+        self.bar.set_description_str(phase, refresh=True)
 
 
 def _check_overrides(recipe: Recipe) -> None:
