@@ -33,7 +33,8 @@ its region); every robot faces +y.
 **Episode end**: ``terminated`` when every pursuer has captured (outcome "success") or, in
 ``mode="eval"``, at the first collision (outcome "collision"); ``truncated`` at step 1000
 (outcome "timeout"). In ``mode="train"`` a pursuer that collides is penalised and sent back to
-its spawn point, and the episode goes on.
+its spawn point, and the episode goes on. ``collisions=CollisionRules(...)``
+(``dacoop.sim.params``) counts collisions as the authors' release does instead, for comparisons.
 
 **External control**: ``step(actions, overrides={0: (1, 0), "evader": (0, 0)})`` drives the
 named agents for this step along the given heading vectors (a zero vector stands still)
@@ -72,6 +73,7 @@ from dacoop.sim.params import (
     ACTION_SPACES,
     ACTION_TABLE,
     ApfParams,
+    CollisionRules,
     EvaderParams,
     RewardParams,
     WorldParams,
@@ -147,7 +149,8 @@ class Snapshot:
     virtual_obstacles: np.ndarray
     """(K, 2) centres of the pursuers that have captured."""
     evader_mode: str
-    """"zigzag", "flee", "wall-follow", "slip", or "stopped" once captured."""
+    """"zigzag", "flee", "wall-follow", "slip", "frozen" (EvaderParams.freeze_m), "stopped" once
+    captured, or "external"."""
     evader_force: np.ndarray
     capture_distance_m: float
     controlled: tuple
@@ -170,6 +173,7 @@ class PursuitEnv:
         apf: ApfParams = ApfParams(),
         evader: EvaderParams = EvaderParams(),
         reward: RewardParams = RewardParams(),
+        collisions: CollisionRules = CollisionRules(),
         substeps: int = 1,
         backend: Backend | None = None,
     ):
@@ -182,10 +186,11 @@ class PursuitEnv:
         self.arena.check_pursuers(self.n)
         self.mode, self.action_space = mode, action_space
         self.world, self.apf, self.evader_params, self.reward_params = world, apf, evader, reward
+        self.collisions = collisions
         self._approach_gain = reward.approach_gain_per_m if action_space == "heading" else 0.0
         # The backend moves the robots: the pymunk arena by default, or anything with the same
         # interface (positions, reset, place, step, and nearest_obstacles for obstacle_clearance),
-        # e.g. tracked real robots.
+        # e.g. tracked real robots, or the release's kinematics (physics.KinematicPhysics).
         self.physics = backend if backend is not None else Physics(self.arena, self.n, world.robot_radius_m, substeps)
         self._samples = arena_index(self.arena)
         self.observation_size = observation_size(self.n)
@@ -278,6 +283,9 @@ class PursuitEnv:
             speeds = [0.0 if done else world.pursuer_speed_mps for done in captured]
         else:
             speeds = self._full_speed
+        if self.collisions.episode_goes_on:
+            # The pursuers that collided in the last step stand still in this one.
+            speeds = [0.0 if hit else v for v, hit in zip(speeds, self.collided.tolist())]
         evader_velocity = self._evader_velocity()
         self._controlled = ()
         if overrides:
@@ -308,7 +316,7 @@ class PursuitEnv:
 
         if all(self._captured):
             self.outcome = "success"
-        elif any_collided and self.mode == "eval":
+        elif any_collided and self.mode == "eval" and not self.collisions.episode_goes_on:
             self.outcome = "collision"
         elif self.step_count >= world.max_steps:
             self.outcome = "timeout"
@@ -407,6 +415,8 @@ class PursuitEnv:
             for j in range(i + 1, n):
                 pair[i][j] = pair[j][i] = abs(zs[i] - zs[j])
         self._pair_distance = pair
+        if self.collisions.captured_passable and self._any_captured:
+            pair = [[math.inf if done else d for d, done in zip(row, self._captured)] for row in pair]
         self._teammate_distance = [min(row) for row in pair]
         self._add_virtual_obstacles()
 

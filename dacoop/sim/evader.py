@@ -6,7 +6,8 @@ Owns the evader's state record and its step function. Each step:
 2. escape vector: zigzag while calm and clear of obstacles, otherwise flee (the normalised mean
    of ``(x_e - x_p) / |x_e - x_p|^2`` over the pursuers within 2 m);
 3. obstacle repulsion with the pursuers' law (``forces.repulsion_gain``, eta 0.01), averaged
-   over the obstacle points given (the release's 10 nearest samples);
+   over the obstacle points given (the release's 10 nearest samples); with
+   ``EvaderParams.freeze_m`` set, the evader stops for good once that close to one;
 4. wall following when the repulsion opposes the escape, with a side switch near a pursuer;
 5. slipping between the two closest pursuers when both are within 0.5 m and slow to react.
 
@@ -14,8 +15,9 @@ What the caller does: it finds the evader's nearest obstacle sample points (the 
 dacoop.sim.obstacle_points; spec section 1, "Obstacle points"), and it stops
 calling ``evader_step`` (or ignores its velocity) once any pursuer has captured the evader: the
 evader then stands still. The release's extra freeze within 0.03 m of an obstacle point (a guard
-for walls without thickness) is left out: with solid walls the evader's centre stays at least a
-radius away from them.
+for walls without thickness) and its obstacle law without the floor are off by default
+(``EvaderParams.freeze_m``, ``EvaderParams.floored_law``): with solid walls the evader's centre
+stays at least a radius away from them.
 
 Choices the spec leaves open (no reference case exercises them):
 
@@ -58,7 +60,7 @@ from dacoop.sim.params import EvaderParams
 
 Vec = tuple[float, float]
 
-MODES = ("zigzag", "flee", "wall-follow", "slip")
+MODES = ("zigzag", "flee", "wall-follow", "slip", "frozen")
 
 
 class EvaderState(NamedTuple):
@@ -75,6 +77,8 @@ class EvaderState(NamedTuple):
     slipping: bool
     slip_direction: Vec
     """The direction the current (or last) slip started with; (0, 0) before any slip."""
+    frozen: bool = False
+    """Stopped for good within EvaderParams.freeze_m of an obstacle point."""
 
     @classmethod
     def initial(cls, heading: Vec = (0.0, 1.0)) -> EvaderState:
@@ -91,7 +95,7 @@ class EvaderDecision(NamedTuple):
     """Why the evader moved as it did, for metrics and the viewer."""
 
     mode: str
-    """One of MODES: what set the direction (slip over wall-follow over zigzag / flee)."""
+    """One of MODES: what set the direction (frozen over slip over wall-follow over zigzag / flee)."""
     panic: float
     force: Vec
     """The vector followed before normalising: F_esc + F_r,e, the wall-following normal (plus
@@ -156,7 +160,7 @@ def evader_step(
     their K repulsion vectors, and the obstacle distance o_min is that of the nearest. A
     caller may pass the nearest point alone when it lies beyond the influence range: the
     mean is zero either way. rng is used only for zigzag draws. Returns the velocity (2,)
-    in m/s (magnitude params.speed_mps), the new state and the decision.
+    in m/s (magnitude params.speed_mps, or zero once frozen), the new state and the decision.
     """
     ex, ey = float(position[0]), float(position[1])
     pursuer_rows = np.asarray(pursuers, dtype=float)
@@ -171,15 +175,19 @@ def evader_step(
     # evader's constants, averaged over the points.
     rep_x = rep_y = 0.0
     obstacle_m = math.inf
+    floored = params.floored_law
     for ox, oy in obstacle_points:
         away_x, away_y = ex - ox, ey - oy
         d = math.hypot(away_x, away_y)
         obstacle_m = min(obstacle_m, d)
-        gain = repulsion_gain(d, params.eta, params.influence_m, params.robot_radius_m)
+        gain = repulsion_gain(d, params.eta, params.influence_m, params.robot_radius_m, floored)
         rep_x += gain * away_x
         rep_y += gain * away_y
     if obstacle_m == math.inf:
         raise ValueError("evader_step: give at least one obstacle point")
+    if state.frozen or obstacle_m < params.freeze_m:
+        # Before any zigzag draw: a frozen evader leaves the random stream as it is.
+        return np.zeros(2), state._replace(frozen=True), EvaderDecision("frozen", p, (0.0, 0.0), False, False)
     rep_x /= len(obstacle_points)
     rep_y /= len(obstacle_points)
 

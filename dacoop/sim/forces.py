@@ -56,18 +56,24 @@ class ApfResult(NamedTuple):
     """|F_in| >= B: wall following (where it fires) takes the side of F_in, not of the heading."""
 
 
-def repulsion_gain(distance_m: float, eta: float, influence_m: float, radius_m: float) -> float:
+def repulsion_gain(distance_m: float, eta: float, influence_m: float, radius_m: float, floored: bool = True) -> float:
     """Scale k of the obstacle law F = k (x - x_o), for one centre distance.
 
     F = eta (1/s - 1/rho0) / s^2 (x - x_o) / d with s = d - radius, and 0 from d = rho0 on.
     The centre distance is floored at radius + MIN_SURFACE_GAP_M, which keeps the force finite
-    (and zero at d = 0, where the direction is undefined).
+    (and zero at d = 0, where the direction is undefined). Unfloored, the law is the authors'
+    release's (for comparisons): below d = radius it changes sign and attracts; only its
+    divisions by zero, at exactly d = radius and d = 0, are guarded (with 1e-12).
     """
     if not distance_m < influence_m:
         return 0.0
-    clamped_m = max(distance_m, radius_m + MIN_SURFACE_GAP_M)
-    surface_m = clamped_m - radius_m
-    return eta * (1.0 / surface_m - 1.0 / influence_m) / (surface_m * surface_m * clamped_m)
+    if floored:
+        distance_m = max(distance_m, radius_m + MIN_SURFACE_GAP_M)
+        surface_m = distance_m - radius_m
+    else:
+        surface_m = (distance_m - radius_m) or 1e-12
+        distance_m = max(distance_m, 1e-12)
+    return eta * (1.0 / surface_m - 1.0 / influence_m) / (surface_m * surface_m * distance_m)
 
 
 # -- the laws for one pursuer, on complex numbers ------------------------------------------

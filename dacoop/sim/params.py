@@ -115,6 +115,35 @@ class EvaderParams:
     slip_margin_m: float = 0.2
     """Subtracted from the pursuers' distance in the slip timing test."""
     pursuer_speed_mps: float = PURSUER_SPEED_MPS
+    floored_law: bool = True
+    """The obstacle law with its floor on the surface gap (``forces.repulsion_gain``). False: the
+    law as the authors' release computes it, which changes sign and pulls the evader in once its
+    centre is within a robot radius of an obstacle point (for comparisons:
+    scripts/release_rules.py)."""
+    freeze_m: float = 0.0
+    """The evader stops for the rest of the episode once its centre is this close to an obstacle
+    point (the release: 0.03 m, a guard for its walls without thickness); 0: never. With solid
+    walls a centre stays a radius away, so the default loses nothing."""
+
+    def __post_init__(self):
+        if not 0.0 <= self.freeze_m < math.inf:
+            raise ValueError(f"EvaderParams.freeze_m must be a distance >= 0 m, got {self.freeze_m!r}")
+
+
+@dataclass(frozen=True)
+class CollisionRules:
+    """How a pursuer's collision (spec section 5) counts. The defaults are the spec's; the
+    variants are for comparisons with the authors' release and paper (scripts/release_rules.py)."""
+
+    episode_goes_on: bool = False
+    """A collision ends no episode, even in mode "eval": the pursuers that collided stand still
+    for the next step (and again while they still collide), and the episode goes on to a success
+    or the time-out, as the release's evaluation script (Codes/validation_batch.py) counts it."""
+    captured_passable: bool = False
+    """A pursuer that has captured is no teammate to collide with in the distance test (it stays
+    an obstacle point for the others): one reading of the paper's runs with 4 to 6 pursuers, for
+    which the release has no code. Solid robots (the default backend) still touch it, and those
+    contacts still count."""
 
 
 @dataclass(frozen=True)

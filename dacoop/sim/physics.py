@@ -10,6 +10,9 @@ forth by the solver (engineering notes: without it a robot sinks about 65 mm int
 Pursuers collide with obstacles and with each other; the evader collides with obstacles
 only (capture is an exact distance test in the environment, not a contact).
 
+``KinematicPhysics`` moves the robots as the authors' release does, by velocity * dt with
+nothing solid, for comparisons (``PursuitEnv(backend=...)``; scripts/release_rules.py).
+
 >>> from dacoop.sim.arena import load_arena
 >>> world = Physics(load_arena("training"), n_pursuers=3)
 >>> world.reset(np.array([[0.5, 0.5], [0.9, 0.5], [1.3, 0.5]]), np.array([1.8, 4.5]))
@@ -196,3 +199,14 @@ class Physics:
         # The distance is signed (negative inside a shape); its size is |p - point|.
         distances = table[:, _INFO_DISTANCE].copy()
         return table[:, _INFO_POINT:_INFO_POINT + 2].copy(), distances if signed else np.abs(distances)
+
+
+class KinematicPhysics(Physics):
+    """Robots moved by velocity * dt with nothing solid, as in the authors' release: a robot may
+    overlap a wall or another, and no contact is reported, so a collision is the environment's
+    distance test alone. Only the walls' shapes are used, for the obstacle queries (the robots'
+    bodies stay where they were placed)."""
+
+    def step(self, velocities: Sequence, dt_s: float) -> Contacts:
+        self.positions = self.positions + np.asarray(velocities, dtype=float) * dt_s
+        return Contacts([False] * self.n_pursuers, [False] * self.n_pursuers)
