@@ -49,7 +49,8 @@ def _eval(args: argparse.Namespace) -> int:
     controller = spec_from_args(args)
     if args.suite:
         return _eval_suite(args, controller)
-    env = EnvSpec(arena=args.arena, n_pursuers=args.pursuers, action_space=controller.action_space())
+    env = EnvSpec(arena=args.arena, n_pursuers=args.pursuers, action_space=controller.action_space(),
+                  observation=controller.observation())
     from dacoop.viewer.cli import live_view_from_args
 
     try:
@@ -84,7 +85,7 @@ def _train(args: argparse.Namespace) -> int:
     import dataclasses
     from pathlib import Path
 
-    from dacoop.learning.runs import RECIPES, TrainConfig, load_config, saved_state
+    from dacoop.learning.runs import GENERALIST, RECIPES, TrainConfig, load_config, saved_state
     from dacoop.learning.train import train
 
     overrides = (("episodes", args.episodes), ("updates_per_step", args.updates_per_step),
@@ -97,12 +98,14 @@ def _train(args: argparse.Namespace) -> int:
     else:
         if not args.out:
             raise ValueError("give --out RUN_FOLDER (or --resume RUN_FOLDER)")
-        config = TrainConfig(out=args.out, arena=args.arena, n_pursuers=args.pursuers,
-                             action_space=args.action_space, seed=args.seed,
+        implied = GENERALIST if args.recipe == "generalist" else {}
+        given = {"action_space": args.action_space, "observation": args.observation,
+                 "generated_arenas": args.generated_arenas, "teams": tuple(args.teams or ()) or None}
+        config = TrainConfig(out=args.out, arena=args.arena, n_pursuers=args.pursuers, seed=args.seed,
                              recipe=dataclasses.replace(RECIPES[args.recipe], **changes),
-                             teams=tuple(args.teams or ()), train_arenas=tuple(args.train_arenas or ()),
-                             init=args.init, shield=args.shield,
-                             checkpoint_every=args.checkpoint_every)
+                             train_arenas=tuple(args.train_arenas or ()), init=args.init, shield=args.shield,
+                             checkpoint_every=args.checkpoint_every,
+                             **{**implied, **{k: v for k, v in given.items() if v is not None}})
     from dacoop.viewer.cli import live_view_from_args
 
     view = live_view_from_args(args)
@@ -189,10 +192,18 @@ def build_parser() -> argparse.ArgumentParser:
 
     tr = sub.add_parser("train", help="train a DACOOP (or D3QN baseline) policy")
     add_shared(tr, "--arena", "--pursuers", pursuers=3, help_arena="checkpoints are evaluated in it")
-    tr.add_argument("--recipe", choices=("fast", "paper", "smoke"), default="fast",
-                    help="fast: about an hour on two cores; paper: the authors' settings; smoke: a first try in minutes")
-    tr.add_argument("--action-space", choices=("dacoop", "heading"), default="dacoop",
-                    help="dacoop: (eta, lambda) pairs; heading: the paper's D3QN baseline")
+    tr.add_argument("--recipe", choices=("fast", "paper", "smoke", "generalist"), default="fast",
+                    help="fast: about an hour on two cores; paper: the authors' settings; smoke: a first try in "
+                         "minutes; generalist: generated arenas and teams of 3-6, with the scan and side actions")
+    tr.add_argument("--action-space", choices=("dacoop", "heading", "dacoop-side"),
+                    help="dacoop (the default): (eta, lambda) pairs; heading: the paper's D3QN baseline; "
+                         "dacoop-side: the pairs and the wall-following side (generalist's default)")
+    tr.add_argument("--observation", choices=("paper", "scan"),
+                    help="paper (the default): the spec's numbers; scan: with a 16-ray range scan and the team "
+                         "size (generalist's default)")
+    tr.add_argument("--generated-arenas", type=count, metavar="N",
+                    help="play each episode in one of the generator's first N training arenas, checkpoints "
+                         "scored on its selection arenas (generalist's default: 1000)")
     tr.add_argument("--episodes", type=int,
                     help="override the recipe's number of episodes (with --resume: train a run further)")
     tr.add_argument("--updates-per-step", type=float,

@@ -48,7 +48,8 @@ def main() -> None:
             if path.exists():
                 print(f"{path}: there already")
                 continue
-            env = EnvSpec(arena=arena, n_pursuers=n, action_space=controller.action_space())
+            env = EnvSpec(arena=arena, n_pursuers=n, action_space=controller.action_space(),
+                          observation=controller.observation())
             result = evaluate(env, controller, args.episodes, seed=seed, workers=args.workers)
             print(result.format())
             result.write_json(path)

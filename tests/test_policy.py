@@ -135,6 +135,7 @@ def test_policy_acts_greedily_and_explores_with_its_rng():
 def test_policy_controller_steps_the_env_with_greedy_actions():
     class FakeEnv:
         action_space = "dacoop"
+        layout_version = LAYOUT_VERSION
 
         def step(self, actions, overrides=None):
             self.actions, self.overrides = actions, overrides
@@ -149,6 +150,9 @@ def test_policy_controller_steps_the_env_with_greedy_actions():
     assert env.overrides == {"teleop": 1}
     env.action_space = "heading"
     with pytest.raises(ValueError, match="acts in action space 'dacoop', the environment in 'heading'"):
+        controller.step(env, obs)
+    env.action_space, env.layout_version = "dacoop", "dacoop-scan-v1"
+    with pytest.raises(CheckpointMismatch, match="reads observation layout dacoop-obs-v1, the environment gives dacoop-scan-v1"):
         controller.step(env, obs)
 
 
@@ -251,7 +255,8 @@ def test_wrong_layout_is_refused_with_what_differs(tmp_path):
     path = save_with(tmp_path, random_network(), dataclasses.replace(metadata(), layout_version="dacoop-obs-v0"))
     with pytest.raises(CheckpointMismatch) as info:
         load_policy(path)
-    assert str(info.value) == f"{path}: observation layout is dacoop-obs-v0, this environment uses {LAYOUT_VERSION}"
+    assert str(info.value) == (f"{path}: observation layout 'dacoop-obs-v0' is not one this code reads "
+                               f"({LAYOUT_VERSION}, dacoop-scan-v1)")
 
 
 def test_wrong_action_space_is_refused(tmp_path):

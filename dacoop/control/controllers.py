@@ -115,6 +115,14 @@ class ControllerSpec:
 
         return load_policy(self.policy).metadata.action_space
 
+    def observation(self) -> str:
+        """The environment observation layout (dacoop.sim.observation.LAYOUTS) this controller reads."""
+        if self.kind != "policy":
+            return "paper"
+        from dacoop.control.policy import read_metadata, resolve_policy
+
+        return read_metadata(resolve_policy(self.policy)).layout
+
 
 def controller_spec(kind: str, eta: float | None = None, lam: float | None = None,
                     policy: str = "default", shield: bool = False, endgame: bool = False) -> ControllerSpec:

@@ -50,9 +50,11 @@ class EnvSpec:
     n_pursuers: int | None = None
     mode: str = "eval"
     action_space: str = "dacoop"
+    observation: str = "paper"
 
     def build(self) -> PursuitEnv:
-        return PursuitEnv(self.arena, self.n_pursuers, mode=self.mode, action_space=self.action_space)
+        return PursuitEnv(self.arena, self.n_pursuers, mode=self.mode, action_space=self.action_space,
+                          observation=self.observation)
 
 
 @dataclass(frozen=True)

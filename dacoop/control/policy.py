@@ -35,8 +35,8 @@ from dacoop import __version__
 from dacoop.control.endgame import EndgameParams, EndgamePlanner
 from dacoop.control.shield import ShieldParams, shielded_step
 from dacoop.files import UserFileError, atomic_file, check_regular_file
-from dacoop.sim.observation import LAYOUT_VERSION, N_LOCAL, SLOT_SIZE
-from dacoop.sim.params import ACTION_SPACES, ACTION_TABLE, N_ACTIONS, heading_table
+from dacoop.sim.observation import LAYOUTS, N_LOCAL, SLOT_SIZE, layout_of_version
+from dacoop.sim.params import ACTION_SPACES, ACTION_TABLE, N_ACTIONS, SIDES, heading_table
 
 TEAMMATE_FEATURES = 128
 HIDDEN = 128
@@ -50,11 +50,11 @@ def dueling_combine(value: torch.Tensor, advantage: torch.Tensor) -> torch.Tenso
     return value + advantage - advantage.mean(dim=1, keepdim=True)
 
 
-def teammate_count(obs_width: int) -> int:
+def teammate_count(obs_width: int, n_local: int = N_LOCAL) -> int:
     """Number of teammate slots in an observation row of this width."""
-    k, rest = divmod(obs_width - N_LOCAL, SLOT_SIZE)
+    k, rest = divmod(obs_width - n_local, SLOT_SIZE)
     if k < 0 or rest:
-        raise ValueError(f"observation width {obs_width} is not {N_LOCAL} + {SLOT_SIZE} k")
+        raise ValueError(f"observation width {obs_width} is not {n_local} + {SLOT_SIZE} k")
     return k
 
 
@@ -84,11 +84,11 @@ class QNetwork(nn.Module):
     Linear layers with a ReLU between them.
     """
 
-    def __init__(self, n_actions: int = N_ACTIONS):
+    def __init__(self, n_actions: int = N_ACTIONS, n_local: int = N_LOCAL):
         super().__init__()
-        self.n_actions = n_actions
+        self.n_actions, self.n_local = n_actions, n_local
         self.teammate = nn.Linear(SLOT_SIZE, TEAMMATE_FEATURES)
-        self.trunk = nn.Linear(N_LOCAL + TEAMMATE_FEATURES, HIDDEN)
+        self.trunk = nn.Linear(n_local + TEAMMATE_FEATURES, HIDDEN)
         self.advantage = nn.Sequential(
             nn.Linear(HIDDEN, HEAD_HIDDEN), nn.ReLU(), nn.Linear(HEAD_HIDDEN, n_actions)
         )
@@ -98,15 +98,15 @@ class QNetwork(nn.Module):
         return NetworkParts(*(_linears(m) for m in (self.teammate, self.trunk, self.advantage, self.value)))
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        """Q-values (B, n_actions) of observations (B, 5 + 2k)."""
+        """Q-values (B, n_actions) of observations (B, n_local + 2k)."""
         batch, width = obs.shape
-        k = teammate_count(width)
+        k = teammate_count(width, self.n_local)
         if k:
-            slots = obs[:, N_LOCAL:].reshape(batch, k, SLOT_SIZE)
+            slots = obs[:, self.n_local :].reshape(batch, k, SLOT_SIZE)
             features = torch.relu(self.teammate(slots)).mean(dim=1)
         else:
             features = obs.new_zeros(batch, self.parts().teammate[-1].out_features)
-        hidden = torch.relu(self.trunk(torch.cat([obs[:, :N_LOCAL], features], dim=1)))
+        hidden = torch.relu(self.trunk(torch.cat([obs[:, : self.n_local], features], dim=1)))
         return dueling_combine(self.value(hidden), self.advantage(hidden))
 
 
@@ -177,8 +177,8 @@ class NumpyWeights:
         first_w = w(first)
         return cls(
             teammate=tuple(f32(w(layer), b(layer)) for layer in parts.teammate),
-            trunk_local_w=f32(first_w[:N_LOCAL])[0],
-            trunk_features_w=f32(first_w[N_LOCAL:])[0],
+            trunk_local_w=f32(first_w[: network.n_local])[0],
+            trunk_features_w=f32(first_w[network.n_local :])[0],
             trunk_b=f32(b(first))[0],
             trunk=tuple(f32(w(layer), b(layer)) for layer in rest),
             head=tuple(head),
@@ -187,10 +187,11 @@ class NumpyWeights:
     def forward(self, obs: np.ndarray) -> np.ndarray:
         """Q-values (N, n_actions) float32, the same function as QNetwork.forward."""
         n, width = obs.shape
-        k = teammate_count(width)
-        hidden = obs[:, :N_LOCAL] @ self.trunk_local_w + self.trunk_b
+        n_local = len(self.trunk_local_w)
+        k = teammate_count(width, n_local)
+        hidden = obs[:, :n_local] @ self.trunk_local_w + self.trunk_b
         if k:
-            features = obs[:, N_LOCAL:].reshape(n * k, SLOT_SIZE)
+            features = obs[:, n_local:].reshape(n * k, SLOT_SIZE)
             for w, b in self.teammate:
                 features = np.maximum(features @ w + b, 0.0)
             hidden += (features.reshape(n, k, -1).sum(axis=1) / k) @ self.trunk_features_w
@@ -203,9 +204,12 @@ class NumpyWeights:
 
 def action_table(action_space: str) -> tuple[tuple[float, float], ...]:
     """This code's actions: (eta, lambda) pairs for "dacoop"; for "heading", the new heading
-    as a unit (x, y) in the pursuer's own frame (+x its current heading)."""
+    as a unit (x, y) in the pursuer's own frame (+x its current heading); for "dacoop-side",
+    the pairs once for each wall-following side (dacoop.sim.params.SIDES, side a // 24)."""
     if action_space == "dacoop":
         return ACTION_TABLE
+    if action_space == "dacoop-side":
+        return ACTION_TABLE * len(SIDES)
     if action_space == "heading":
         return tuple((x, y) for x, y in heading_table(N_ACTIONS).tolist())
     raise ValueError(f"action space must be one of {ACTION_SPACES}, got {action_space!r}")
@@ -217,7 +221,7 @@ class PolicyMetadata:
 
     format_version: int
     layout_version: str
-    """The observation layout (dacoop.sim.observation.LAYOUT_VERSION) the network reads."""
+    """The observation layout (a version in dacoop.sim.observation.LAYOUTS) the network reads."""
     action_space: str
     """"dacoop" (APF parameter pairs) or "heading" (the D3QN baseline)."""
     action_table: tuple[tuple[float, float], ...]
@@ -243,11 +247,12 @@ class PolicyMetadata:
         recipe: str,
         episodes: int,
         success_rate: float | None = None,
+        layout: str = "paper",
     ) -> PolicyMetadata:
         """Metadata for a network trained now with this code's layout and action table."""
         return cls(
             format_version=FORMAT_VERSION,
-            layout_version=LAYOUT_VERSION,
+            layout_version=LAYOUTS[layout].version,
             action_space=action_space,
             action_table=action_table(action_space),
             arena=arena,
@@ -262,6 +267,15 @@ class PolicyMetadata:
     @property
     def n_actions(self) -> int:
         return len(self.action_table)
+
+    @property
+    def layout(self) -> str:
+        """The layout's name in dacoop.sim.observation.LAYOUTS."""
+        return layout_of_version(self.layout_version)
+
+    @property
+    def n_local(self) -> int:
+        return LAYOUTS[self.layout].n_local
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -372,6 +386,11 @@ class PolicyController:
                 f"the policy acts in action space {self.policy.metadata.action_space!r}, "
                 f"the environment in {env.action_space!r}"
             )
+        if env.layout_version != self.policy.metadata.layout_version:
+            raise CheckpointMismatch(
+                f"the policy reads observation layout {self.policy.metadata.layout_version}, "
+                f"the environment gives {env.layout_version}"
+            )
         self.q_values = self.policy.q_values(obs)
         if self.shield is None:
             return env.step(self.q_values.argmax(axis=1), overrides)
@@ -439,11 +458,10 @@ def check_fits(metadata: PolicyMetadata, source: str, expect: str | None = None)
         raise CheckpointMismatch(
             f"{source}: checkpoint format is {metadata.format_version!r}, this code reads {FORMAT_VERSION!r}"
         )
-    if metadata.layout_version != LAYOUT_VERSION:
-        raise CheckpointMismatch(
-            f"{source}: observation layout is {metadata.layout_version}, "
-            f"this environment uses {LAYOUT_VERSION}"
-        )
+    try:
+        layout_of_version(metadata.layout_version)
+    except ValueError as e:
+        raise CheckpointMismatch(f"{source}: {e}") from None
     if expect is not None and metadata.action_space != expect:
         raise CheckpointMismatch(
             f"{source}: action space is {metadata.action_space!r}, this environment uses {expect!r}"
@@ -481,7 +499,7 @@ def average_policies(paths: list[str | os.PathLike]) -> Policy:
             raise CheckpointMismatch(f"{path}: action space is {policy.metadata.action_space!r}, "
                                      f"{paths[0]} has {first.action_space!r}: they cannot be averaged")
     states = [policy.network.state_dict() for policy in policies]
-    network = QNetwork(first.n_actions)
+    network = QNetwork(first.n_actions, first.n_local)
     network.load_state_dict({name: torch.stack([state[name] for state in states]).mean(dim=0) for name in states[0]})
     network.eval()
     episodes = sorted(policy.metadata.episodes for policy in policies)
@@ -519,7 +537,7 @@ def load_policy(path: str | os.PathLike, expect: str | None = None, backend: str
     data = _read(path)
     metadata = PolicyMetadata.from_dict(data["metadata"], str(path))
     check_fits(metadata, str(path), expect)
-    network = QNetwork(metadata.n_actions)
+    network = QNetwork(metadata.n_actions, metadata.n_local)
     try:
         network.load_state_dict(data["network"])
     except RuntimeError as e:

@@ -89,7 +89,8 @@ def play_suite(path: str | Path, controller: ControllerSpec, workers: int = 1, e
     suite, arenas = load_suite(path)
     results = []
     for case, arena in zip(suite.cases, arenas):
-        env = EnvSpec(arena=arena, n_pursuers=case.pursuers, action_space=controller.action_space())
+        env = EnvSpec(arena=arena, n_pursuers=case.pursuers, action_space=controller.action_space(),
+                      observation=controller.observation())
         results.append(evaluate(env, controller, episodes or suite.episodes, seed=suite.seed if seed is None else seed,
                                 workers=workers, progress=progress))
     return suite, results

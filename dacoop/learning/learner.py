@@ -35,7 +35,7 @@ import torch
 
 from dacoop.control.policy import QNetwork, dueling_combine, teammate_count
 from dacoop.learning.replay import Batch
-from dacoop.sim.observation import N_LOCAL, SLOT_SIZE
+from dacoop.sim.observation import SLOT_SIZE
 
 ADAM_BETAS = (0.9, 0.999)
 ADAM_EPS = 1e-8
@@ -99,6 +99,11 @@ class _Layers:
     advantage: tuple[Linear, ...]
     value: tuple[Linear, ...]
     """Each head's later layers."""
+
+    @property
+    def n_local(self) -> int:
+        """The numbers before the teammate slots: the trunk's inputs less the teammate features."""
+        return self.trunk[0][0].shape[1] - self.teammate[-1][0].shape[0]
 
     @classmethod
     def of(cls, flat: torch.Tensor, network: QNetwork) -> tuple[_Layers, dict[str, torch.Tensor]]:
@@ -174,14 +179,15 @@ def _head_layers(layers: tuple[Linear, ...], x: torch.Tensor, inputs: list[torch
 def _forward(p: _Layers, obs: torch.Tensor) -> tuple[torch.Tensor, _Activations]:
     """QNetwork.forward, step by step, keeping the activations."""
     n, width = obs.shape
-    k = teammate_count(width)
+    n_local = p.n_local
+    k = teammate_count(width, n_local)
     teammate, trunk, advantage, value = [], [], [], []
-    teammate_out = _relu_layers(p.teammate, obs[:, N_LOCAL:].reshape(n * k, SLOT_SIZE), teammate)
+    teammate_out = _relu_layers(p.teammate, obs[:, n_local:].reshape(n * k, SLOT_SIZE), teammate)
     if k:
         features = teammate_out.view(n, k, -1).sum(dim=1).mul_(1.0 / k)
     else:
         features = obs.new_zeros(n, p.teammate[-1][1].numel())
-    head_in = _relu_layers(p.trunk, torch.cat([obs[:, :N_LOCAL], features], dim=1), trunk)
+    head_in = _relu_layers(p.trunk, torch.cat([obs[:, :n_local], features], dim=1), trunk)
     head = torch.relu(_linear(p.head, head_in))
     split = p.advantage[0][0].shape[1]
     q = dueling_combine(
@@ -238,7 +244,7 @@ def _backward(
     teammate: list[torch.Tensor] = []
     if k:
         # The mean spreads each feature's gradient equally over the k slots.
-        d_features = (d_trunk @ p.trunk[0][0][:, N_LOCAL:]).mul_(1.0 / k).repeat_interleave(k, dim=0)
+        d_features = (d_trunk @ p.trunk[0][0][:, p.n_local :]).mul_(1.0 / k).repeat_interleave(k, dim=0)
         inputs = [x[: n * k] for x in act.teammate]
         _relu_backward_layers(p.teammate, inputs, act.teammate_out[: n * k], d_features, teammate)
     else:

@@ -65,12 +65,21 @@ RECIPES = {
     "fast": Recipe("fast", episodes=6000, n_envs=4, replay_capacity=300_000, learning_starts=20_000,
                    updates_per_episode=0, updates_per_step=1.0, n_step=3, epsilon_decay_episodes=1500,
                    epsilon_end=0.02),
+    # Issue 28: many generated arenas and teams of 3 to 6 at once (TrainConfig.generalist()
+    # sets the scan layout, the side actions, the teams and the arenas to go with it).
+    "generalist": Recipe("generalist", episodes=6000, n_envs=8, replay_capacity=400_000, learning_starts=20_000,
+                         updates_per_episode=0, updates_per_step=1.0, n_step=3, epsilon_decay_episodes=1500,
+                         epsilon_end=0.02),
     # A first try: a few minutes on two cores, for a checkpoint, its evaluation and a curve;
     # the policy it leaves is far from a trained one.
     "smoke": Recipe("smoke", episodes=40, n_envs=2, replay_capacity=50_000, learning_starts=2_000,
                     updates_per_episode=0, updates_per_step=0.25, n_step=3, epsilon_decay_episodes=30,
                     epsilon_end=0.05),
 }
+
+
+GENERALIST = {"action_space": "dacoop-side", "observation": "scan", "teams": (3, 4, 5, 6), "generated_arenas": 1000}
+"""The settings `--recipe generalist` implies, where the command line gives none."""
 
 
 @dataclass(frozen=True)
@@ -98,6 +107,13 @@ class TrainConfig:
     shield: bool = False
     """Act through the safety shield (dacoop.control.shield), exploring actions included, and evaluate
     the checkpoints with it; the replay stores the actions taken."""
+    observation: str = "paper"
+    """The observation layout (dacoop.sim.observation.LAYOUTS): "paper", or "scan" (issue 28)."""
+    generated_arenas: int = 0
+    """If > 0, every episode is played in one of the generator's first this many training arenas
+    (dacoop.sim.generate.SEEDS["train"]), drawn anew each episode, instead of train_arenas; the
+    checkpoints are then evaluated on the selection arenas (SEEDS["select"]), episode k in the
+    k-th with team size team_sizes()[k % len]."""
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

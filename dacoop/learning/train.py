@@ -39,13 +39,24 @@ import torch
 from tqdm import tqdm
 
 from dacoop.control.evaluate import OUTCOMES, EnvSpec, EpisodeResult, EvalResult, episode_seed, play_episode
-from dacoop.control.policy import Policy, PolicyController, PolicyMetadata, epsilon_greedy, load_policy, save_checkpoint
+from dacoop.control.policy import (
+    Policy,
+    PolicyController,
+    PolicyMetadata,
+    QNetwork,
+    epsilon_greedy,
+    load_policy,
+    save_checkpoint,
+)
 from dacoop.control.shield import ShieldParams, shielded_step
 from dacoop.files import atomic_file, check_regular_file
 from dacoop.learning.learner import D3QNLearner
 from dacoop.learning.replay import PrioritizedReplay
 from dacoop.learning.runs import Recipe, TrainConfig, load_config, read_metrics, saved_state, state_files
 from dacoop.sim.env import PursuitEnv
+from dacoop.sim.generate import SEEDS, generate_arena
+from dacoop.sim.observation import LAYOUTS
+from dacoop.sim.params import action_count
 
 ACT_REFRESH_UPDATES = 20
 
@@ -114,16 +125,43 @@ def linear(start: float, end: float, fraction: float) -> float:
 
 def _metadata(config: TrainConfig, state: _State, success: float | None) -> PolicyMetadata:
     """A checkpoint's metadata; its episodes count the starting policy's too."""
-    return PolicyMetadata.create(config.action_space, config.arena, config.n_pursuers,
-                                 config.recipe.name, state.prior_episodes + state.episodes, success)
+    arena = "generated" if config.generated_arenas else config.arena
+    return PolicyMetadata.create(config.action_space, arena, config.n_pursuers, config.recipe.name,
+                                 state.prior_episodes + state.episodes, success, config.observation)
 
 
-def evaluate_policy(policy: Policy, config: TrainConfig, episodes: int, seed: int) -> dict:
-    """Greedy outcome rates and mean capture steps of a policy over fixed evaluation episodes."""
-    env = EnvSpec(config.arena, config.n_pursuers, "eval", config.action_space).build()
+class GeneratedEnvs:
+    """Environments in the generator's arenas, each built once and kept: building one
+    indexes its arena's sample points, a few hundred milliseconds."""
+
+    def __init__(self, config: TrainConfig):
+        self.config, self.envs = config, {}
+
+    def get(self, split: str, index: int, n_pursuers: int, mode: str) -> PursuitEnv:
+        """The environment of arena SEEDS[split][index] with n_pursuers."""
+        key = (split, index, n_pursuers, mode)
+        if key not in self.envs:
+            arena = generate_arena(SEEDS[split][index])
+            self.envs[key] = PursuitEnv(arena, n_pursuers, mode=mode, action_space=self.config.action_space,
+                                        observation=self.config.observation)
+        return self.envs[key]
+
+
+def evaluate_policy(policy: Policy, config: TrainConfig, episodes: int, seed: int,
+                    generated: GeneratedEnvs | None = None) -> dict:
+    """Greedy outcome rates and mean capture steps of a policy over fixed evaluation episodes:
+    in config.arena, or with generated (config.generated_arenas) one in each selection arena."""
     controller = PolicyController(policy, ShieldParams() if config.shield else None)
-    result = EvalResult(controller.name, env.arena.name, env.n, seed)
-    result.episodes = [EpisodeResult(k, *play_episode(env, controller, episode_seed(seed, k))) for k in range(episodes)]
+    if generated is None:
+        env = EnvSpec(config.arena, config.n_pursuers, "eval", config.action_space, config.observation).build()
+        envs = [env] * episodes
+    else:
+        sizes, n_select = config.team_sizes(), len(SEEDS["select"])
+        envs = [generated.get("select", k % n_select, sizes[k % len(sizes)], "eval") for k in range(episodes)]
+    result = EvalResult(controller.name, envs[0].arena.name if generated is None else "selection arenas",
+                        config.n_pursuers, seed)
+    result.episodes = [EpisodeResult(k, *play_episode(env, controller, episode_seed(seed, k)))
+                       for k, env in enumerate(envs)]
     return {outcome: result.rate(outcome) for outcome in OUTCOMES} | {"mean_capture_steps": result.mean_capture_steps()}
 
 
@@ -231,8 +269,12 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
     torch.set_flush_denormal(True)
     # What can fail on bad input (arena, team sizes, the starting policy) comes before
     # anything is written, so a mistake leaves no half-made run folder behind.
-    envs = [PursuitEnv(arena, size, mode="train", action_space=config.action_space)
-            for arena, size in zip(config.env_arenas(), config.team_sizes())]
+    generated = GeneratedEnvs(config) if config.generated_arenas else None
+    if generated is None:
+        envs = [PursuitEnv(arena, size, mode="train", action_space=config.action_space, observation=config.observation)
+                for arena, size in zip(config.env_arenas(), config.team_sizes())]
+    else:  # each episode draws its arena (_Loop.start); these give the team sizes until then
+        envs = [generated.get("train", 0, size, "train") for size in config.team_sizes()]
     resuming = resume and (run / "state" / "loop.json").exists()
     # (A resumed run's weights come from its state, not from config.init.)
     init = load_policy(config.init, expect=config.action_space) if config.init and not resuming else None
@@ -248,7 +290,8 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
         (run / "checkpoints").mkdir(parents=True, exist_ok=True)
         (run / "config.json").write_text(json.dumps(config.to_dict(), indent=2) + "\n")
 
-    learner = D3QNLearner(init.network if init else None, lr=recipe.lr, gamma=recipe.gamma,
+    network = init.network if init else QNetwork(action_count(config.action_space), LAYOUTS[config.observation].n_local)
+    learner = D3QNLearner(network, lr=recipe.lr, gamma=recipe.gamma,
                           target_every=recipe.target_every, n_step=recipe.n_step, compile=compile)
     # One replay per observation width (team size), sharing the recipe's capacity.
     widths = sorted({env.observation_size for env in envs})
@@ -268,7 +311,7 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
     if changes:
         metrics.write({"changed": changes, "episode": state.episodes})
 
-    loop = _Loop(config, envs, learner, replays, state, metrics, progress, view, compile)
+    loop = _Loop(config, envs, learner, replays, state, metrics, progress, view, compile, generated)
     goal = recipe.episodes if stop_after_episodes is None else min(recipe.episodes, stop_after_episodes)
     while state.episodes < goal:
         loop.start_block(goal)
@@ -304,10 +347,11 @@ class _Loop:
 
     def __init__(self, config: TrainConfig, envs: list[PursuitEnv], learner: D3QNLearner,
                  replays: dict[int, PrioritizedReplay], state: _State, metrics: _Metrics, progress: bool, view,
-                 compile: bool):
+                 compile: bool, generated: GeneratedEnvs | None):
         self.config, self.recipe, self.run, self.envs = config, config.recipe, Path(config.out), envs
         self.learner, self.replays, self.widths = learner, replays, sorted(replays)
         self.state, self.metrics, self.view, self.compile = state, metrics, view, compile
+        self.generated = generated
         self.policy = Policy(learner.online, _metadata(config, state, None))
         self.nstep = NStep(self.recipe.n_step, self.recipe.gamma)
         self.shield = ShieldParams() if config.shield else None
@@ -332,6 +376,9 @@ class _Loop:
         self.in_flight = sum(self.running)
 
     def start(self, e: int) -> None:
+        if self.generated is not None:
+            arena = int(self.state.rng.integers(self.config.generated_arenas))
+            self.envs[e] = self.generated.get("train", arena, self.envs[e].n, "train")
         self.obs[e], _ = self.envs[e].reset(seed=int(self.state.rng.integers(2**63)))
         self.nstep.drop(e)
 
@@ -392,7 +439,7 @@ class _Loop:
             self.update(recipe.updates_per_episode)
         if state.episodes % self.config.checkpoint_every == 0:
             state.wall_s = self.wall_s()
-            _checkpoint(self.run, self.config, self.policy, state, self.metrics)
+            _checkpoint(self.run, self.config, self.policy, state, self.metrics, self.generated)
         if state.episodes + self.in_flight < self.block_end:
             self.start(step.env)
             self.in_flight += 1
@@ -462,7 +509,7 @@ class _Loop:
             # Every run ends with an evaluated checkpoint (and so best.pt and progress.png),
             # however short; saved in the state, so a resumed run knows its best.
             self.say("evaluating the last checkpoint")
-            _checkpoint(self.run, self.config, self.policy, state, self.metrics)
+            _checkpoint(self.run, self.config, self.policy, state, self.metrics, self.generated)
             self.say("")
         self.metrics.flush()
         _save_state(self.run, state, self.learner, self.replays)
@@ -517,8 +564,10 @@ def _extension(run: Path, saved: TrainConfig, config: TrainConfig) -> dict:
     return changes
 
 
-def _checkpoint(run: Path, config: TrainConfig, policy: Policy, state: _State, metrics) -> None:
-    result = evaluate_policy(policy, config, config.eval_episodes, 1_000_000 + config.seed) if config.eval_episodes else {}
+def _checkpoint(run: Path, config: TrainConfig, policy: Policy, state: _State, metrics,
+                generated: GeneratedEnvs | None) -> None:
+    seed = 1_000_000 + config.seed
+    result = evaluate_policy(policy, config, config.eval_episodes, seed, generated) if config.eval_episodes else {}
     success = result.get("success")
     path = run / "checkpoints" / f"ep{state.episodes:06d}.pt"
     save_checkpoint(path, policy.network, _metadata(config, state, success))

@@ -13,6 +13,9 @@ multi-agent: one row per pursuer.
 action a selects the potential field's parameters ``eta = ETAS[a // 8]`` in {0, 0.15, 0.3}
 and ``lambda = LAMBDAS[a % 8]`` in {0.03, 0.1, 0.25, 0.5, 0.75, 1, 2, 3}; the field and the
 wall-following rule (``dacoop.sim.forces``) turn them into a heading. With
+``action_space="dacoop-side"`` (issue 28; 72 actions) action a is the pair of action a % 24
+and the wall-following side ``SIDES[a // 24]`` (the rule's, or the obstacle kept on the
+pursuer's left or right: ``dacoop.sim.params.SIDES``). With
 ``action_space="heading"`` (the paper's D3QN baseline), action a turns the pursuer's heading
 by ``2 pi a / 24`` counter-clockwise (action 0 keeps it), and the reward has the extra
 approach term. The turn is relative because the observation is: it gives every bearing from
@@ -20,7 +23,8 @@ the pursuer's own heading and nothing of that heading in the arena's frame, so a
 that picked a heading in the arena's frame (as our first version did) could not know which
 one leads to the evader. The spec does not say which frame the 24 headings are in.
 
-**Observation** (float32, (N, 5 + 2 (N - 1))): see ``dacoop.sim.observation``.
+**Observation** (float32, (N, 5 + 2 (N - 1))): see ``dacoop.sim.observation``; with
+``observation="scan"`` (N, 22 + 2 (N - 1)), a range scan and the team size added.
 
 **Reward** (per pursuer, float): the sum of the named terms of ``dacoop.sim.rewards``, each
 reported in ``info["reward_terms"]``. A pursuer that has captured is done: it stops, acts as
@@ -67,21 +71,25 @@ from dacoop.sim.evader import EvaderState, evader_step
 from dacoop.sim.forces import Decision, as_result, decide, per_pursuer
 from dacoop.sim.geometry import as_complex, as_planar, normalize
 from dacoop.sim.lookahead import Lookahead
-from dacoop.sim.observation import observation_size, observe_complex
+from dacoop.sim.observation import LAYOUTS, observation_size, observe_complex, with_scan
 from dacoop.sim.obstacle_points import arena_index
 from dacoop.sim.params import (
     ACTION_SPACES,
     ACTION_TABLE,
+    N_ACTIONS,
+    SIDE_SIGNS,
     ApfParams,
     CollisionRules,
     EvaderParams,
     RewardParams,
     WorldParams,
+    action_count,
     check_actions,
     heading_table,
 )
 from dacoop.sim.physics import Contacts, Physics
 from dacoop.sim.rewards import step_reward
+from dacoop.sim.scan import RANGE_M, ScanGeometry, range_scan
 
 MODES = ("train", "eval")
 EVADER = "evader"
@@ -169,6 +177,7 @@ class PursuitEnv:
         n_pursuers: int | None = None,
         mode: str = "eval",
         action_space: str = "dacoop",
+        observation: str = "paper",
         world: WorldParams = WorldParams(),
         apf: ApfParams = ApfParams(),
         evader: EvaderParams = EvaderParams(),
@@ -181,10 +190,13 @@ class PursuitEnv:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         if action_space not in ACTION_SPACES:
             raise ValueError(f"action_space must be one of {ACTION_SPACES}, got {action_space!r}")
+        if observation not in LAYOUTS:
+            raise ValueError(f"observation must be one of {tuple(LAYOUTS)}, got {observation!r}")
         self.arena = load_arena(arena)
         self.n = self.arena.default_pursuers if n_pursuers is None else int(n_pursuers)
         self.arena.check_pursuers(self.n)
-        self.mode, self.action_space = mode, action_space
+        self.mode, self.action_space, self.observation = mode, action_space, observation
+        self.n_actions = action_count(action_space)
         self.world, self.apf, self.evader_params, self.reward_params = world, apf, evader, reward
         self.collisions = collisions
         self._approach_gain = reward.approach_gain_per_m if action_space == "heading" else 0.0
@@ -193,7 +205,9 @@ class PursuitEnv:
         # e.g. tracked real robots, or the release's kinematics (physics.KinematicPhysics).
         self.physics = backend if backend is not None else Physics(self.arena, self.n, world.robot_radius_m, substeps)
         self._samples = arena_index(self.arena)
-        self.observation_size = observation_size(self.n)
+        self._scan = ScanGeometry.of(self.arena) if observation == "scan" else None
+        self.observation_size = observation_size(self.n, observation)
+        self.layout_version = LAYOUTS[observation].version
         self._rng = np.random.default_rng()
         self._full_speed = [world.pursuer_speed_mps] * self.n
         self._started = False
@@ -239,14 +253,15 @@ class PursuitEnv:
         if actions.shape != (self.n,) or actions.dtype.kind not in "iu":
             raise ValueError(f"actions must be {self.n} integers, got {actions!r}")
         listed = actions.tolist()
-        check_actions(listed)
+        check_actions(listed, self.n_actions)
         self._check_running()
         if self.action_space == "heading":
             hs = [_turned(h, a) for h, a in zip(self._hs, listed)]
             self._set_decisions([Decision(0j, 0j, 0j, h, h, False, False) for h in hs])
             return self._advance(hs, overrides, corrections)
-        etas, lams = zip(*(ACTION_TABLE[a] for a in listed))
-        return self._follow_field(etas, lams, overrides, corrections)
+        etas, lams = zip(*(ACTION_TABLE[a % N_ACTIONS] for a in listed))
+        sides = [SIDE_SIGNS[a // N_ACTIONS] for a in listed] if self.action_space == "dacoop-side" else None
+        return self._follow_field(etas, lams, overrides, corrections, sides)
 
     def step_parameters(self, eta: np.ndarray, lam: np.ndarray, overrides: Mapping | None = None):
         """Advance one step with explicit (eta, lambda) per pursuer (controllers outside the action table)."""
@@ -255,9 +270,9 @@ class PursuitEnv:
         self._check_running()
         return self._follow_field(per_pursuer(eta, self.n), per_pursuer(lam, self.n), overrides)
 
-    def _follow_field(self, etas, lams, overrides: Mapping | None, corrections: Mapping | None = None):
+    def _follow_field(self, etas, lams, overrides: Mapping | None, corrections: Mapping | None = None, sides=None):
         n, zs = self.n, self._zs
-        decisions = decide(zs[:n], self._hs, zs[n], self._zo, etas, lams, self.apf)
+        decisions = decide(zs[:n], self._hs, zs[n], self._zo, etas, lams, self.apf, sides)
         self._set_decisions(decisions, etas, lams)
         return self._advance([d.heading for d in decisions], overrides, corrections)
 
@@ -434,10 +449,13 @@ class PursuitEnv:
 
     def _observe(self) -> np.ndarray:
         n, zs = self.n, self._zs
-        return observe_complex(
+        obs = observe_complex(
             zs[:n], self._hs, zs[n], self._zo, self._any_captured,
             self.world.sensing_range_m, self.world.observation_scale_m,
         )
+        if self._scan is None:
+            return obs
+        return with_scan(obs, range_scan(self._scan, np.array(zs[:n]), np.array(self._hs)), RANGE_M)
 
     def snapshot(self) -> Snapshot:
         """The current state and the last step's decisions (copies: safe to keep)."""
@@ -472,14 +490,15 @@ class PursuitEnv:
     def lookahead(self) -> Lookahead:
         """Where one step of each action would head each pursuer, from the current state (for
         ``dacoop.control.shield``; the heading space's turns, or the field's headings for every
-        (eta, lambda) of the table)."""
+        action's (eta, lambda), and side)."""
         n, zs = self.n, self._zs
         if self.action_space == "heading":
             headings = np.array([[_turned(h, a) for h in self._hs] for a in range(len(_TURNS))])
         else:
+            choices = [(ACTION_TABLE[a % N_ACTIONS], SIDE_SIGNS[a // N_ACTIONS]) for a in range(self.n_actions)]
             headings = np.array([
-                [d.heading for d in decide(zs[:n], self._hs, zs[n], self._zo, [eta] * n, [lam] * n, self.apf)]
-                for eta, lam in ACTION_TABLE
+                [d.heading for d in decide(zs[:n], self._hs, zs[n], self._zo, [eta] * n, [lam] * n, self.apf, [side] * n)]
+                for (eta, lam), side in choices
             ])
         return Lookahead(
             positions=np.array(zs[:n]), headings=headings, active=~self.captured,

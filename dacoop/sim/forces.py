@@ -105,16 +105,21 @@ def _teammates(i: int, zs: list[complex], lam: float, params: ApfParams) -> comp
     return total / seen if seen else 0j
 
 
-def _follow(f_a: complex, f_r: complex, f_in: complex, h: complex, params: ApfParams) -> tuple[complex, bool, bool]:
-    """(F, wall_following, by_teammates): the wall-following rule."""
+def _follow(
+    f_a: complex, f_r: complex, f_in: complex, h: complex, params: ApfParams, side: int = 0
+) -> tuple[complex, bool, bool]:
+    """(F, wall_following, by_teammates): the wall-following rule. side 1 or -1 (a "dacoop-side"
+    action's choice) takes side * R90 F_r where the rule fires, instead of the rule's side."""
     f_sum = f_a + f_r
     by_teammates = abs(f_in) >= params.wall_follow_threshold
     if (f_sum * f_a.conjugate()).real >= 0.0:
         return f_sum + f_in, False, by_teammates
     normal = 1j * f_r
-    side = f_in if by_teammates else h
+    if side:
+        return side * normal, True, by_teammates
+    reference = f_in if by_teammates else h
     # n1 = R90 F_r where it points to the reference's side, else n2 = -n1.
-    return normal * math.copysign(1.0, (normal * side.conjugate()).real), True, by_teammates
+    return normal * math.copysign(1.0, (normal * reference.conjugate()).real), True, by_teammates
 
 
 # -- arrays in, arrays out -----------------------------------------------------------------
@@ -190,15 +195,17 @@ def decide(
     etas: list[float],
     lams: list[float],
     params: ApfParams,
+    sides: list[int] | None = None,
 ) -> list[Decision]:
     """``apf_step`` on Python numbers, one Decision per pursuer: what the environment calls
-    every step (it keeps its state as complex numbers, so no arrays are built on the way)."""
+    every step (it keeps its state as complex numbers, so no arrays are built on the way).
+    sides: each pursuer's wall-following side (SIDE_SIGNS), None for the rule's."""
     decisions = []
     for i, (z, h) in enumerate(zip(zs, hs)):
         f_a = _attraction(z, z_evader)
         f_r = _repulsion(z, zo[i], etas[i], params)
         f_in = _teammates(i, zs, lams[i], params)
-        f, wall_following, by_teammates = _follow(f_a, f_r, f_in, h, params)
+        f, wall_following, by_teammates = _follow(f_a, f_r, f_in, h, params, sides[i] if sides else 0)
         length = abs(f)
         # Where F is exactly zero the pursuer keeps its heading.
         decisions.append(Decision(f_a, f_r, f_in, f, f / length if length > 0.0 else h, wall_following, by_teammates))

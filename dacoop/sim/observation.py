@@ -10,24 +10,65 @@
 | 5+2k, 6+2k | k-th other pursuer in index order: distance / 5 m and bearing / pi within the sensing range, else 2.0 and 0.0 |
 
 Bearings are measured from the pursuer's current heading, counter-clockwise positive.
+
+That is the paper's layout ("paper", version dacoop-obs-v1). The "scan" layout (dacoop-scan-v1,
+issue 28) puts after the first five numbers a range scan (``dacoop.sim.scan``: 16 free
+distances / 2 m, ray 0 ahead, counter-clockwise) and the number of teammates / 5, then the
+same teammate slots: it tells a wall that ends from a dead end, and the team size.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
 from dacoop.sim.geometry import as_complex
+from dacoop.sim.scan import N_RAYS
 
 LAYOUT_VERSION = "dacoop-obs-v1"
 N_LOCAL = 5
 SLOT_SIZE = 2
 OUT_OF_RANGE_SLOT = (2.0, 0.0)
+MAX_TEAMMATES = 5
+"""The scan layout's team-size number is teammates / MAX_TEAMMATES: 1 for a team of 6."""
 
 
-def observation_size(n_pursuers: int) -> int:
-    return N_LOCAL + SLOT_SIZE * (n_pursuers - 1)
+@dataclass(frozen=True)
+class Layout:
+    """An observation layout: the version checkpoints record, and how many numbers come
+    before the teammate slots."""
+
+    version: str
+    n_local: int
+
+
+LAYOUTS = {
+    "paper": Layout(LAYOUT_VERSION, N_LOCAL),
+    "scan": Layout("dacoop-scan-v1", N_LOCAL + N_RAYS + 1),
+}
+
+
+def layout_of_version(version: str) -> str:
+    """The name in LAYOUTS of a layout version; ValueError naming the known ones."""
+    for name, layout in LAYOUTS.items():
+        if layout.version == version:
+            return name
+    known = ", ".join(layout.version for layout in LAYOUTS.values())
+    raise ValueError(f"observation layout {version!r} is not one this code reads ({known})")
+
+
+def observation_size(n_pursuers: int, layout: str = "paper") -> int:
+    return LAYOUTS[layout].n_local + SLOT_SIZE * (n_pursuers - 1)
+
+
+def with_scan(obs: np.ndarray, scan_m: np.ndarray, range_m: float) -> np.ndarray:
+    """The scan layout's rows (N, 22 + 2 (N - 1)) from the paper's rows obs and the scan (N, rays), m."""
+    n = len(obs)
+    teammates = np.full((n, 1), (n - 1) / MAX_TEAMMATES, dtype=np.float32)
+    scan = (np.asarray(scan_m) / range_m).astype(np.float32)
+    return np.concatenate([obs[:, :N_LOCAL], scan, teammates, obs[:, N_LOCAL:]], axis=1)
 
 
 def observe(

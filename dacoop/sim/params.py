@@ -22,11 +22,24 @@ ACTION_TABLE = tuple((eta, lam) for eta in ETAS for lam in LAMBDAS)
 _ETA_OF_ACTION, _LAMBDA_OF_ACTION = np.array(ACTION_TABLE).T
 
 
-def check_actions(listed: list[int]) -> None:
-    """ValueError unless every action index is in 0..N_ACTIONS - 1 (both action spaces have 24)."""
+SIDES = ("rule", "left", "right")
+"""The wall-following side of a "dacoop-side" action a, SIDES[a // N_ACTIONS]: the rule's
+(spec section 2), or the tangent that keeps the obstacle on the pursuer's left (R90 F_r) or
+on its right (-R90 F_r)."""
+SIDE_SIGNS = (0, 1, -1)
+"""The sign of R90 F_r each side takes (0: the rule decides)."""
+
+
+def action_count(action_space: str) -> int:
+    """How many actions the action space has: 24, or 72 for "dacoop-side" (24 pairs x 3 sides)."""
+    return len(SIDES) * N_ACTIONS if action_space == "dacoop-side" else N_ACTIONS
+
+
+def check_actions(listed: list[int], count: int = N_ACTIONS) -> None:
+    """ValueError unless every action index is in 0..count - 1."""
     # (min and max of a short list: cheaper than numpy's)
-    if listed and (min(listed) < 0 or max(listed) >= N_ACTIONS):
-        raise ValueError(f"actions must be in 0..{N_ACTIONS - 1}, got {listed}")
+    if listed and (min(listed) < 0 or max(listed) >= count):
+        raise ValueError(f"actions must be in 0..{count - 1}, got {listed}")
 
 
 def action_parameters(actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -43,9 +56,10 @@ def heading_table(n: int = N_ACTIONS) -> np.ndarray:
     return np.stack([np.cos(angles), np.sin(angles)], axis=1)
 
 
-ACTION_SPACES = ("dacoop", "heading")
+ACTION_SPACES = ("dacoop", "heading", "dacoop-side")
 """What an action index means: "dacoop", an (eta, lambda) pair of ACTION_TABLE; "heading", one of
-the D3QN baseline's turns (heading_table)."""
+the D3QN baseline's turns (heading_table); "dacoop-side" (issue 28), the pair ACTION_TABLE[a % 24]
+and the wall-following side SIDES[a // 24]."""
 ROBOT_RADIUS_M = 0.1
 """Pursuers and evader alike (spec section 1); every law that subtracts a radius uses this."""
 PURSUER_SPEED_MPS = 0.3
