@@ -110,10 +110,10 @@ class TrainConfig:
     observation: str = "paper"
     """The observation layout (dacoop.sim.observation.LAYOUTS): "paper", or "scan" (issue 28)."""
     generated_arenas: int = 0
-    """If > 0, every episode is played in one of the generator's first this many training arenas
-    (dacoop.sim.generate.SEEDS["train"]), drawn anew each episode, instead of train_arenas; the
-    checkpoints are then evaluated on the selection arenas (SEEDS["select"]), episode k in the
-    k-th with team size team_sizes()[k % len]."""
+    """If > 0, the environments play in the generator's first this many training arenas
+    (dacoop.sim.generate.SEEDS["train"]) instead of train_arenas, each drawing a new one at every
+    block of state_every episodes; the checkpoints are then evaluated on the selection arenas
+    (SEEDS["select"]), episode k in the k-th with team size team_sizes()[k % len]."""
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)

@@ -130,35 +130,25 @@ def _metadata(config: TrainConfig, state: _State, success: float | None) -> Poli
                                  state.prior_episodes + state.episodes, success, config.observation)
 
 
-class GeneratedEnvs:
-    """Environments in the generator's arenas, each built once and kept: building one
-    indexes its arena's sample points, a few hundred milliseconds."""
-
-    def __init__(self, config: TrainConfig):
-        self.config, self.envs = config, {}
-
-    def get(self, split: str, index: int, n_pursuers: int, mode: str) -> PursuitEnv:
-        """The environment of arena SEEDS[split][index] with n_pursuers."""
-        key = (split, index, n_pursuers, mode)
-        if key not in self.envs:
-            arena = generate_arena(SEEDS[split][index])
-            self.envs[key] = PursuitEnv(arena, n_pursuers, mode=mode, action_space=self.config.action_space,
-                                        observation=self.config.observation)
-        return self.envs[key]
+def generated_env(config: TrainConfig, split: str, index: int, n_pursuers: int, mode: str) -> PursuitEnv:
+    """An environment in the generator's arena SEEDS[split][index]."""
+    return PursuitEnv(generate_arena(SEEDS[split][index]), n_pursuers, mode=mode, action_space=config.action_space,
+                      observation=config.observation)
 
 
-def evaluate_policy(policy: Policy, config: TrainConfig, episodes: int, seed: int,
-                    generated: GeneratedEnvs | None = None) -> dict:
+def evaluate_policy(policy: Policy, config: TrainConfig, episodes: int, seed: int) -> dict:
     """Greedy outcome rates and mean capture steps of a policy over fixed evaluation episodes:
-    in config.arena, or with generated (config.generated_arenas) one in each selection arena."""
+    in config.arena, or with config.generated_arenas episode k in the k-th selection arena with
+    the team sizes in turn."""
     controller = PolicyController(policy, ShieldParams() if config.shield else None)
-    if generated is None:
-        env = EnvSpec(config.arena, config.n_pursuers, "eval", config.action_space, config.observation).build()
-        envs = [env] * episodes
-    else:
+    if config.generated_arenas:
         sizes, n_select = config.team_sizes(), len(SEEDS["select"])
-        envs = [generated.get("select", k % n_select, sizes[k % len(sizes)], "eval") for k in range(episodes)]
-    result = EvalResult(controller.name, envs[0].arena.name if generated is None else "selection arenas",
+        # Built as they are played: an arena's sample index is ~10 MB, too much to keep 100.
+        envs = (generated_env(config, "select", k % n_select, sizes[k % len(sizes)], "eval") for k in range(episodes))
+    else:
+        env = EnvSpec(config.arena, config.n_pursuers, "eval", config.action_space, config.observation).build()
+        envs = (env for _ in range(episodes))
+    result = EvalResult(controller.name, "selection arenas" if config.generated_arenas else config.arena,
                         config.n_pursuers, seed)
     result.episodes = [EpisodeResult(k, *play_episode(env, controller, episode_seed(seed, k)))
                        for k, env in enumerate(envs)]
@@ -269,12 +259,11 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
     torch.set_flush_denormal(True)
     # What can fail on bad input (arena, team sizes, the starting policy) comes before
     # anything is written, so a mistake leaves no half-made run folder behind.
-    generated = GeneratedEnvs(config) if config.generated_arenas else None
-    if generated is None:
+    if config.generated_arenas:  # each block of episodes draws its arenas (_Loop.start_block)
+        envs = [generated_env(config, "train", 0, size, "train") for size in config.team_sizes()]
+    else:
         envs = [PursuitEnv(arena, size, mode="train", action_space=config.action_space, observation=config.observation)
                 for arena, size in zip(config.env_arenas(), config.team_sizes())]
-    else:  # each episode draws its arena (_Loop.start); these give the team sizes until then
-        envs = [generated.get("train", 0, size, "train") for size in config.team_sizes()]
     resuming = resume and (run / "state" / "loop.json").exists()
     # (A resumed run's weights come from its state, not from config.init.)
     init = load_policy(config.init, expect=config.action_space) if config.init and not resuming else None
@@ -311,7 +300,7 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
     if changes:
         metrics.write({"changed": changes, "episode": state.episodes})
 
-    loop = _Loop(config, envs, learner, replays, state, metrics, progress, view, compile, generated)
+    loop = _Loop(config, envs, learner, replays, state, metrics, progress, view, compile)
     goal = recipe.episodes if stop_after_episodes is None else min(recipe.episodes, stop_after_episodes)
     while state.episodes < goal:
         loop.start_block(goal)
@@ -347,11 +336,10 @@ class _Loop:
 
     def __init__(self, config: TrainConfig, envs: list[PursuitEnv], learner: D3QNLearner,
                  replays: dict[int, PrioritizedReplay], state: _State, metrics: _Metrics, progress: bool, view,
-                 compile: bool, generated: GeneratedEnvs | None):
+                 compile: bool):
         self.config, self.recipe, self.run, self.envs = config, config.recipe, Path(config.out), envs
         self.learner, self.replays, self.widths = learner, replays, sorted(replays)
         self.state, self.metrics, self.view, self.compile = state, metrics, view, compile
-        self.generated = generated
         self.policy = Policy(learner.online, _metadata(config, state, None))
         self.nstep = NStep(self.recipe.n_step, self.recipe.gamma)
         self.shield = ShieldParams() if config.shield else None
@@ -370,15 +358,18 @@ class _Loop:
         state, n_envs = self.state, self.recipe.n_envs
         self.block_end = min(goal, (state.episodes // self.config.state_every + 1) * self.config.state_every)
         self.running = [e < self.block_end - state.episodes for e in range(n_envs)]
+        if self.config.generated_arenas:
+            # New arenas at each block, drawn from the saved generator, so a resumed run plays
+            # the arenas the uninterrupted one would.
+            for e, env in enumerate(self.envs):
+                index = int(state.rng.integers(self.config.generated_arenas))
+                self.envs[e] = generated_env(self.config, "train", index, env.n, "train")
         for e in range(n_envs):
             if self.running[e]:
                 self.start(e)
         self.in_flight = sum(self.running)
 
     def start(self, e: int) -> None:
-        if self.generated is not None:
-            arena = int(self.state.rng.integers(self.config.generated_arenas))
-            self.envs[e] = self.generated.get("train", arena, self.envs[e].n, "train")
         self.obs[e], _ = self.envs[e].reset(seed=int(self.state.rng.integers(2**63)))
         self.nstep.drop(e)
 
@@ -439,7 +430,7 @@ class _Loop:
             self.update(recipe.updates_per_episode)
         if state.episodes % self.config.checkpoint_every == 0:
             state.wall_s = self.wall_s()
-            _checkpoint(self.run, self.config, self.policy, state, self.metrics, self.generated)
+            _checkpoint(self.run, self.config, self.policy, state, self.metrics)
         if state.episodes + self.in_flight < self.block_end:
             self.start(step.env)
             self.in_flight += 1
@@ -509,7 +500,7 @@ class _Loop:
             # Every run ends with an evaluated checkpoint (and so best.pt and progress.png),
             # however short; saved in the state, so a resumed run knows its best.
             self.say("evaluating the last checkpoint")
-            _checkpoint(self.run, self.config, self.policy, state, self.metrics, self.generated)
+            _checkpoint(self.run, self.config, self.policy, state, self.metrics)
             self.say("")
         self.metrics.flush()
         _save_state(self.run, state, self.learner, self.replays)
@@ -564,10 +555,9 @@ def _extension(run: Path, saved: TrainConfig, config: TrainConfig) -> dict:
     return changes
 
 
-def _checkpoint(run: Path, config: TrainConfig, policy: Policy, state: _State, metrics,
-                generated: GeneratedEnvs | None) -> None:
+def _checkpoint(run: Path, config: TrainConfig, policy: Policy, state: _State, metrics) -> None:
     seed = 1_000_000 + config.seed
-    result = evaluate_policy(policy, config, config.eval_episodes, seed, generated) if config.eval_episodes else {}
+    result = evaluate_policy(policy, config, config.eval_episodes, seed) if config.eval_episodes else {}
     success = result.get("success")
     path = run / "checkpoints" / f"ep{state.episodes:06d}.pt"
     save_checkpoint(path, policy.network, _metadata(config, state, success))
