@@ -1,8 +1,8 @@
 """Evaluation: play many episodes with one controller and report rates with confidence intervals.
 
 Episode k of an evaluation with seed s is reset with a seed drawn from ``SeedSequence([s, k])``,
-so an evaluation is reproducible, independent of how its episodes are split over workers,
-and two evaluation seeds share no episode.
+so an evaluation is reproducible, independent of how its episodes are split over workers
+(processes, or Ray tasks on this machine or a cluster), and two evaluation seeds share no episode.
 """
 
 from __future__ import annotations
@@ -11,6 +11,7 @@ import json
 import math
 import multiprocessing
 import signal
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -177,6 +178,30 @@ def _run_chunk(args: tuple[EnvSpec, ControllerSpec, int, list[int]]) -> list[Epi
     return [EpisodeResult(k, *play_episode(env, controller, episode_seed(seed, k))) for k in episodes]
 
 
+RAY_MISSING = "Ray is not installed: pip install 'dacoop[ray]'"
+
+
+@contextmanager
+def ray_session(address: str | None = None, cpus: int | None = None):
+    """Ray for the length of one command: the cluster at address, or else a Ray started on this
+    machine with cpus cores (None: all of them); shut down after. Ray is an optional dependency,
+    imported only when a command asks for it."""
+    try:
+        import ray
+    except ImportError:
+        raise RuntimeError(RAY_MISSING) from None
+    previous = signal.getsignal(signal.SIGTERM)
+    # "local": a new Ray even where RAY_ADDRESS or a `ray start` on this machine names one.
+    ray.init(address=address or "local", num_cpus=None if address else cpus, include_dashboard=False,
+             logging_level="warning")
+    if previous is not None:  # Ray's core took SIGTERM, to abort: the command's own handling goes back
+        signal.signal(signal.SIGTERM, previous)
+    try:
+        yield ray
+    finally:
+        ray.shutdown()
+
+
 def evaluate(
     env_spec: EnvSpec,
     controller_spec: ControllerSpec,
@@ -185,9 +210,13 @@ def evaluate(
     workers: int = 1,
     progress: bool = False,
     view=None,
+    ray: bool = False,
+    address: str | None = None,
 ) -> EvalResult:
     """Play `episodes` episodes, in chunks spread over `workers` processes, with a progress bar.
 
+    ray: the chunks are Ray tasks instead, on a local Ray of `workers` cores or on the cluster
+    at address; the same episodes, so the same result.
     view: a LiveView that shows the episodes as they are played (in this process, so one worker).
     Ctrl-C raises EvaluationInterrupted with the episodes played so far.
     """
@@ -195,14 +224,14 @@ def evaluate(
     result = EvalResult(controller.name, env.arena.name, env.n, seed, requested=episodes)
     try:
         with tqdm(total=episodes, disable=not progress, unit="episode", dynamic_ncols=True) as bar:
-            _play(result, env, controller, env_spec, controller_spec, episodes, seed, workers, view, bar)
+            _play(result, env, controller, env_spec, controller_spec, episodes, seed, workers, view, bar, ray, address)
     except KeyboardInterrupt:
         raise EvaluationInterrupted(result) from None
     return result
 
 
 def _play(result: EvalResult, env, controller, env_spec: EnvSpec, controller_spec: ControllerSpec, episodes: int,
-          seed: int, workers: int, view, bar: tqdm) -> None:
+          seed: int, workers: int, view, bar: tqdm, ray: bool, address: str | None) -> None:
     # Results are collected in episode order (imap keeps it), so what an interruption leaves
     # is the evaluation's first episodes.
     if view is not None:
@@ -213,7 +242,12 @@ def _play(result: EvalResult, env, controller, env_spec: EnvSpec, controller_spe
         return
     chunk = 10
     jobs = [(env_spec, controller_spec, seed, list(range(i, min(i + chunk, episodes)))) for i in range(0, episodes, chunk)]
-    if workers > 1:
+    if ray:
+        with ray_session(address, workers) as ray_module:
+            play = ray_module.remote(_run_chunk)
+            for part in [play.remote(job) for job in jobs]:  # all submitted, collected in order
+                _collect(result, ray_module.get(part), bar)
+    elif workers > 1:
         with multiprocessing.get_context("spawn").Pool(workers, initializer=_ignore_interrupts) as pool:
             for part in pool.imap(_run_chunk, jobs):
                 _collect(result, part, bar)
