@@ -137,3 +137,15 @@ def test_a_bare_report_writes_to_report_leaves_docs_alone_and_says_what_it_skipp
     assert "skipped runs/eval/notes.json: not a `dacoop eval --json` summary" in err
     assert "skipped runs/eval/broken.json: Expecting value" in err and "my-first-eval" not in err
 
+
+
+def test_two_evaluations_of_one_cell_keep_the_first_and_say_so(tmp_path, capsys):
+    from dacoop.learning.report import load_evals
+
+    name = "policy (smoke, 40 episodes, dacoop actions)"
+    _evaluation(tmp_path / "a-shipped.json", name, "training", 3, ["success", "success"])
+    _evaluation(tmp_path / "b-candidate.json", name, "training", 3, ["collision", "collision"])
+    evals = load_evals(tmp_path)
+    assert evals[("policy", "training", 3)]["success"]["rate"] == 1.0
+    assert (f"skipped {tmp_path / 'b-candidate.json'}: {tmp_path / 'a-shipped.json'} fills the same cell "
+            "(policy, training, 3 pursuers)") in capsys.readouterr().err

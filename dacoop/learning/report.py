@@ -76,7 +76,12 @@ def load_evals(folder: Path, warn=None) -> dict[tuple[str, str, int], dict]:
         if key is None:
             warn(f"dacoop report: skipped {path}: its controller {data.get('controller')!r} fills no table row")
             continue
-        out[(key, data["arena"], data["n_pursuers"])] = data
+        cell = (key, data["arena"], data["n_pursuers"])
+        if cell in out:  # two policies of one kind in one folder: the table cannot tell them apart
+            warn(f"dacoop report: skipped {path}: {out[cell]['source']} fills the same cell "
+                 f"({key}, {cell[1]}, {cell[2]} pursuers)")
+            continue
+        out[cell] = {**data, "source": str(path)}
     return out
 
 
