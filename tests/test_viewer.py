@@ -28,7 +28,16 @@ from dacoop.viewer.commands import COMMANDS
 from dacoop.viewer.live import LiveView
 from dacoop.viewer.panel import WatchedEpisodes, q_grid_html, status_markdown
 from dacoop.viewer.recording import Recording, RecordingError, load_recording, recording_html, save_recording
-from dacoop.viewer.scene import CAMERA_FOV_RAD, Frame, force_arrows, heading_wxyz, prism, ring, top_down_camera
+from dacoop.viewer.scene import (
+    CAMERA_FOV_RAD,
+    Frame,
+    clip_to_arena,
+    force_arrows,
+    heading_wxyz,
+    prism,
+    ring,
+    top_down_camera,
+)
 from dacoop.viewer.settings import ViewerConfig
 from dacoop.viewer.teleop import ARRIVAL_M, TURN_STEP_RAD, Teleop, click_point
 from dacoop.viewer.watch import ArenaWatcher
@@ -58,13 +67,27 @@ def test_top_down_camera_frames_the_arena_from_above():
     assert position[2] * math.tan(CAMERA_FOV_RAD / 2) >= 2.5
 
 
-def test_force_arrows_scale_cap_and_hide():
-    positions = np.array([[1.0, 1.0], [2.0, 2.0], [3.0, 3.0], [0.5, 0.5]])
-    forces = np.array([[1.0, 0.0], [0.0, -10.0], [0.0, 0.0], [3.0, 4.0]])
-    points = force_arrows(positions, forces, 0.1, np.array([True, True, True, False]))
+def test_force_arrows_scale_cap_clip_and_hide():
+    positions = np.array([[1.0, 1.0], [2.0, 2.0], [3.0, 3.0], [0.5, 0.5], [3.4, 2.0]])
+    forces = np.array([[1.0, 0.0], [0.0, -10.0], [0.0, 0.0], [3.0, 4.0], [10.0, 0.0]])
+    points = force_arrows(positions, forces, 0.1, np.array([True, True, True, False, True]), (3.6, 5.0))
     np.testing.assert_allclose(points[0], [[1, 1, 0.1], [1.4, 1, 0.1]])  # 0.4 m per unit
     np.testing.assert_allclose(points[1], [[2, 2, 0.1], [2, 1, 0.1]])  # 4 m capped at 1 m
-    assert (points[2:, :, 2] == -1.0).all()  # zero force, captured: under the floor
+    assert (points[2:4, :, 2] == -1.0).all()  # zero force, captured: under the floor
+    np.testing.assert_allclose(points[4], [[3.4, 2, 0.1], [3.6, 2, 0.1]])  # capped at 1 m, stopped by the wall
+
+
+def test_arrows_are_clipped_where_they_leave_the_arena():
+    starts = np.array([[3.4, 2.0], [0.1, 0.2], [1.0, 1.0], [1.0, 4.9], [2.0, 2.0]])
+    ends = np.array([[4.4, 2.5], [-0.4, -0.8], [1.5, 1.5], [1.0, 5.9], [2.0, 2.0]])
+    clipped = clip_to_arena(starts, ends, (3.6, 5.0))
+    # Right wall after 0.2 m of the 1 m along x, so a fifth of the 0.5 m rise: (3.6, 2.1).
+    np.testing.assert_allclose(clipped[0], [3.6, 2.1])
+    # Both walls a fifth of the way (0.1 of 0.5 along x, 0.2 of 1.0 along y): the corner.
+    np.testing.assert_allclose(clipped[1], [0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(clipped[2], [1.5, 1.5])  # inside: unchanged
+    np.testing.assert_allclose(clipped[3], [1.0, 5.0])  # the top wall, 0.1 m up
+    np.testing.assert_allclose(clipped[4], [2.0, 2.0])  # no length: unchanged
 
 
 def test_heading_quaternions_turn_x_to_the_heading():
@@ -380,6 +403,37 @@ def test_live_view_wants_no_frame_without_a_browser_and_publishing_is_instant():
         assert view.renderer.frames_drawn == 0
     finally:
         view.close()
+
+
+def test_the_learning_curve_is_the_success_of_the_last_100_and_the_return():
+    from dacoop.viewer.curve import MAX_POINTS, curve_caption, curve_data
+
+    entries = [{"episode": k, "outcome": "success" if k in (2, 3) else "timeout", "return": 0.5 * k} for k in (1, 2, 3)]
+    entries += [{"checkpoint": "ep000003.pt", "episode": 3, "eval": {"success": 0.25}},
+                {"episode": 4, "outcome": "collision", "return": -2.0}]
+    data = curve_data(entries)
+    assert list(data) == ["episode", "success, last 100 (%)", "return"]
+    np.testing.assert_allclose(data["episode"], [1, 2, 3, 4])
+    np.testing.assert_allclose(data["success, last 100 (%)"], [0, 50, 200 / 3, 50])  # 0/1, 1/2, 2/3, 2/4
+    np.testing.assert_allclose(data["return"], [0.5, 1.0, 1.5, -2.0])
+    assert curve_caption(entries) == ("**episode** 4 · **success of the last 4** 50 % · **return** -2.00  \n"
+                                      "**ep000003.pt**: greedy success 25 %")
+    assert "return" not in curve_data([{"episode": 1, "outcome": "success"}])  # a run that writes none
+    many = curve_data([{"episode": k, "outcome": "success" if k > 100 else "timeout"} for k in range(1, 5001)])
+    assert len(many["episode"]) == MAX_POINTS and many["episode"][[0, -1]].tolist() == [1, 5000]
+    assert many["success, last 100 (%)"][-1] == 100.0
+
+
+def test_train_view_follows_its_run_folder_and_eval_view_has_no_curve(tmp_path):
+    from dacoop.viewer.cli import live_view_from_args
+
+    for command, run in (("train", tmp_path / "run"), ("eval", None)):
+        view = live_view_from_args(argparse.Namespace(view=True, view_host="127.0.0.1", view_port=0, command=command,
+                                                      out=str(tmp_path / "run"), resume=None))
+        try:
+            assert (view.curve is None) if run is None else view.curve.file == run / "metrics.jsonl"
+        finally:
+            view.close()
 
 
 def _parser() -> argparse.ArgumentParser:

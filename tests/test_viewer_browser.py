@@ -12,6 +12,7 @@ import io
 import json
 import math
 import os
+import re
 import shutil
 import threading
 import time
@@ -118,6 +119,15 @@ def pause(page, viewer) -> None:
     wait_until(lambda: robots_match(page, viewer), what="the browser to show the paused state")
 
 
+def restart_paused(page, viewer) -> None:
+    """Paused at the start of the episode: steps taken next stay in it (an episode that ended
+    while playing would make the next Step start another)."""
+    pause(page, viewer)
+    click_button(page, "Reset")
+    wait_until(lambda: viewer.env.step_count == 0 and len(viewer._frames) == 1, what="the reset")
+    wait_until(lambda: robots_match(page, viewer), what="the browser to show the reset")
+
+
 def share_of_colour(image: np.ndarray, arena, xy, colour) -> float:
     """Share of the pixels within 8 cm of the floor point xy that show this colour."""
     x, y = pixel(arena, xy)
@@ -176,6 +186,8 @@ def test_pause_and_step_from_the_gui(page, viewer):
     step = viewer.env.step_count
     time.sleep(0.5)
     assert viewer.env.step_count == step  # paused
+    restart_paused(page, viewer)
+    step = 0
     before = browser_xy(page, "/robots/0")
     click_button(page, "Step")
     wait_until(lambda: viewer.env.step_count == step + 1, what="one step")
@@ -189,6 +201,7 @@ def test_pause_and_step_from_the_gui(page, viewer):
 
 
 def test_scene_click_steers_a_taken_over_pursuer(page, viewer):
+    restart_paused(page, viewer)
     page.get_by_label("Take over").click()
     page.get_by_role("option", name="pursuer 0", exact=True).click()
     wait_until(lambda: viewer.teleop is not None and viewer.teleop.agent == 0, what="teleop of pursuer 0")
@@ -288,10 +301,13 @@ def test_the_legend_names_every_colour_and_mark(page, viewer):
     page.get_by_text("Legend", exact=True).click()  # folded again, as the next tests expect
 
 
+def field(page, label: str):
+    """The input of a panel field (viser's label is not tied to its input: find it in the label's row)."""
+    return page.locator(".mantine-Flex-root", has=page.locator("label", has_text=label)).locator("input").last
+
+
 def test_the_arena_box_refuses_a_server_file_outside_the_allowed_folders(page, viewer):
-    # viser's label is not tied to its input: find the input in the label's row.
-    row = page.locator(".mantine-Flex-root", has=page.locator("label", has_text="Arena file"))
-    box = row.locator("input").last
+    box = field(page, "Arena file")
     box.fill("/etc/passwd")
     box.press("Tab")  # the value reaches the server when the box loses focus
     click_button(page, "Load arena file")
@@ -413,3 +429,197 @@ def test_operator_controls_stop_and_drive_robots_from_the_browser(page):
         if other is not None:
             other.close()
         view.close()
+
+
+# -- the labels, the arena editor, the learning curve -----------------------------------------
+
+SCENE_TEXT = "name => window.__viserSceneTree.getState()[name]?.message.props.text ?? null"
+NODE_BOUNDS = """name => { const node = window.__viserMutable.nodeRefFromName[name];
+  if (!node) return null;
+  node.updateMatrixWorld(true);
+  const world = node.parent.matrixWorld.clone().invert();  // three.js' world to the scene's (z up)
+  const lo = [Infinity, Infinity], hi = [-Infinity, -Infinity], p = new node.position.constructor();
+  node.traverse(o => { const at = o.geometry?.attributes?.position; if (!at) return;
+    for (let i = 0; i < at.count; i++) {
+      p.fromBufferAttribute(at, i).applyMatrix4(o.matrixWorld).applyMatrix4(world);
+      lo[0] = Math.min(lo[0], p.x); lo[1] = Math.min(lo[1], p.y);
+      hi[0] = Math.max(hi[0], p.x); hi[1] = Math.max(hi[1], p.y);
+    } });
+  return [lo, hi]; }"""
+"""The (x, y) bounds of a scene node's geometry in the browser's world, in metres."""
+
+
+def test_labels_reach_the_browser_with_the_positions(page, viewer):
+    """The label under a pursuer is sent in the same batch as the robots' positions (the panel's
+    text is not; see docs/viewer.md, "Labels and the panel", for what the browser then does)."""
+    from dacoop.viewer.scene import pursuer_label
+
+    restart_paused(page, viewer)
+    page.get_by_label("Take over").click()
+    page.get_by_role("option", name="pursuer 1", exact=True).click()
+    wait_until(lambda: page.evaluate(SCENE_TEXT, "/robots/1/label").endswith("TELEOP"), what="the teleop label")
+    for _ in range(3):
+        step = viewer.env.step_count
+        click_button(page, "Step")
+        wait_until(lambda step=step: viewer.env.step_count == step + 1, what="a step")
+        wait_until(lambda: robots_match(page, viewer), what="the browser to show the step")
+        s = latest(viewer)
+        assert page.evaluate(SCENE_TEXT, "/robots/1/label") == pursuer_label(1, s, True)
+    click_button(page, "Release")
+    wait_until(lambda: page.evaluate(SCENE_TEXT, "/robots/1/label") == pursuer_label(1, latest(viewer), False),
+               what="the label without TELEOP")
+
+
+def drag(page, arena, start_xy, end_xy, steps: int = 12) -> None:
+    page.mouse.move(*pixel(arena, start_xy))
+    page.mouse.down()
+    for k in range(1, steps + 1):
+        xy = np.asarray(start_xy) + (np.asarray(end_xy) - start_xy) * k / steps
+        page.mouse.move(*pixel(arena, xy))
+        time.sleep(0.05)  # viser sends a drag's moves about 20 times a second
+    page.mouse.up()
+
+
+def bounds_are(page, k: int, ob) -> bool:
+    """Whether the browser draws obstacle k where the box ob is."""
+    drawn = page.evaluate(NODE_BOUNDS, f"/arena/obstacles/{k}")
+    return drawn is not None and np.allclose(drawn, [[ob.x_m[0], ob.y_m[0]], [ob.x_m[1], ob.y_m[1]]], atol=1e-4)
+
+
+def test_drag_resize_add_and_save_an_arena_that_arena_check_and_eval_accept(page, viewer, arena_file, capsys):
+    from dacoop.cli import main
+    from dacoop.sim.arena import load_arena
+
+    pause(page, viewer)
+    arena = viewer.env.arena
+    o1 = arena.obstacles[0]
+    page.get_by_text("Edit arena", exact=True).click()
+    # Drag o1 0.2 m right and 0.3 m up: it moves in whole centimetres, a pixel is about 7 mm.
+    centre = np.array([sum(o1.x_m) / 2, sum(o1.y_m) / 2])
+    drag(page, arena, centre, centre + (0.2, 0.3))
+    wait_until(lambda: viewer.env.arena.obstacles[0] != o1, timeout_s=20.0, what="the dragged obstacle")
+    moved = viewer.env.arena.obstacles[0]
+    np.testing.assert_allclose(np.subtract(moved.x_m, o1.x_m), [0.2, 0.2], atol=0.021)
+    np.testing.assert_allclose(np.subtract(moved.y_m, o1.y_m), [0.3, 0.3], atol=0.021)
+    assert all(round(v, 6) == round(round(v / 0.01) * 0.01, 6) for v in (*moved.x_m, *moved.y_m))
+    wait_until(lambda: bounds_are(page, 0, moved), what="the browser to draw it there")
+    assert viewer.selected == 0 and field(page, "Width (m)").input_value() == "0.65"
+
+    # Resize it by typing its width.
+    box = field(page, "Width (m)")
+    box.fill("1")
+    box.press("Tab")
+    wait_until(lambda: viewer.env.arena.obstacles[0].x_m[1] - viewer.env.arena.obstacles[0].x_m[0] > 0.99,
+               what="the wider obstacle")
+    wider = viewer.env.arena.obstacles[0]
+    assert sum(wider.x_m) / 2 == pytest.approx(sum(moved.x_m) / 2) and wider.y_m == moved.y_m
+    wait_until(lambda: bounds_are(page, 0, wider), what="the browser to draw it wider")
+
+    # Click a free spot of the floor, then add a box there.
+    n = len(viewer.env.arena.obstacles)
+    page.mouse.click(*pixel(arena, (2.8, 3.2)))
+    wait_until(lambda: viewer.last_click is not None and np.allclose(viewer.last_click, (2.8, 3.2), atol=0.02),
+               what="the click")
+    click_button(page, "Add box")
+    wait_until(lambda: len(viewer.env.arena.obstacles) == n + 1, what="the added box")
+    added = viewer.env.arena.obstacles[n]
+    np.testing.assert_allclose([sum(added.x_m) / 2, sum(added.y_m) / 2], (2.8, 3.2), atol=0.02)
+    wait_until(lambda: bounds_are(page, n, added), what="the browser to draw the added box")
+
+    # Dragged onto o5: refused, with the reason; the arena and its drawing stay as they were.
+    edited = viewer.env.arena
+    drag(page, arena, (2.8, 3.2), (2.4, 3.85))
+    note = notification(page, "Cannot do that")
+    note.wait_for(timeout=20_000)
+    assert f"edited arena: obstacles[{n}]: overlaps obstacles[4] (o5)" in note.inner_text()
+    assert viewer.env.arena is edited
+    wait_until(lambda: bounds_are(page, n, added), what="the refused box back in its place")
+
+    out = arena_file.parent / "edited.json"
+    save = field(page, "Save as")
+    save.fill(str(out))
+    save.press("Tab")
+    click_button(page, "Save as arena file")
+    notification(page, "Arena saved").wait_for(timeout=20_000)
+    notification(page, "Cannot do that").wait_for(state="detached", timeout=10_000)  # replaced
+    assert load_arena(out).obstacles == edited.obstacles and viewer.watcher.path == out
+    capsys.readouterr()
+    assert main(["arena", "check", str(out)]) == 0
+    assert f"{n + 1} obstacles" in capsys.readouterr().out
+    assert main(["eval", "--arena", str(out), "--controller", "apf", "--episodes", "2", "--quiet"]) == 0
+    assert "2 episodes" in capsys.readouterr().out
+    page.get_by_text("Edit arena", exact=True).click()  # folded again
+
+
+def uplot_image(page) -> str | None:
+    return page.evaluate("document.querySelector('.uplot canvas')?.toDataURL() ?? null")
+
+
+def caption_episode(page) -> int | None:
+    match = page.evaluate(r"document.body.innerText.match(/episode\s+(\d+)\s+·\s+success of the last/)?.[1] ?? null")
+    return None if match is None else int(match)
+
+
+def test_the_learning_curve_follows_the_run_folder(page, tmp_path):
+    from dacoop.viewer.live import LiveView
+
+    def write(first: int, last: int) -> None:
+        with open(tmp_path / "metrics.jsonl", "a") as f:
+            for k in range(first, last + 1):
+                outcome = "success" if k % 3 == 0 else "timeout"
+                f.write(json.dumps({"episode": k, "outcome": outcome, "steps": 9}) + "\n")
+
+    view = LiveView(port=0, run=tmp_path)
+    other = None
+    try:
+        other = page.context.browser.new_page(viewport={"width": WIDTH, "height": HEIGHT})
+        other.goto(view.url)
+        other.wait_for_function("document.body.innerText.includes('waiting for the first episode')", timeout=30_000)
+        write(1, 30)
+        wait_until(lambda: caption_episode(other) == 30, timeout_s=20.0, what="the first 30 episodes")
+        wait_until(lambda: uplot_image(other) is not None, what="the chart")
+        before = uplot_image(other)
+        write(31, 90)
+        wait_until(lambda: caption_episode(other) == 90, timeout_s=20.0, what="60 episodes more")
+        wait_until(lambda: uplot_image(other) != before, what="the chart to change")
+        assert "success of the last 90** 33 %" in view.curve._caption.content  # every third a success
+    finally:
+        if other is not None:
+            other.close()
+        view.close()
+
+
+@pytest.mark.slow
+def test_train_view_shows_the_learning_curve_live(page, tmp_path):
+    """A real `dacoop train --view` (the smoke recipe, 30 episodes): the chart grows while it trains.
+
+    metrics.jsonl reaches the disk in blocks (see docs/viewer.md), and at each checkpoint: one
+    every 10 episodes makes three blocks."""
+    import subprocess
+    import sys
+
+    command = [sys.executable, "-m", "dacoop.cli", "train", "--recipe", "smoke", "--episodes", "30",
+               "--checkpoint-every", "10", "--no-compile", "--out", str(tmp_path / "run"), "--view", "--view-port", "0",
+               "--quiet"]
+    log = tmp_path / "train.log"
+    with open(log, "w") as out:
+        train = subprocess.Popen(command, stdout=out, stderr=subprocess.STDOUT, text=True)
+    other = None
+    try:
+        url = wait_until(lambda: re.search(r"live view at (http://\S+)", log.read_text()), timeout_s=120.0,
+                         what="the address").group(1)
+        other = page.context.browser.new_page(viewport={"width": WIDTH, "height": HEIGHT})
+        other.goto(url)
+        other.wait_for_function("document.body.innerText.includes('Learning curve')", timeout=60_000)
+        first = wait_until(lambda: caption_episode(other), timeout_s=600.0, what="the first episodes")
+        assert first < 30
+        image = uplot_image(other)
+        wait_until(lambda: (caption_episode(other) or 0) > first, timeout_s=600.0, what="more episodes")
+        assert train.poll() is None, "the chart grew only after training had ended"
+        assert uplot_image(other) != image
+        assert train.wait(timeout=900) == 0, log.read_text()[-2000:]
+    finally:
+        if other is not None:
+            other.close()
+        train.kill()
+        train.wait()

@@ -33,7 +33,7 @@ import numpy as np
 
 from dacoop.sim.arena import Arena, ArenaError, load_arena
 from dacoop.sim.env import EVADER, PursuitEnv, Snapshot
-from dacoop.viewer.commands import COMMANDS, allowed_dirs
+from dacoop.viewer.commands import COMMANDS, allowed_dirs, save_dirs
 from dacoop.viewer.live import Renderer, make_server, server_url, stop_server
 from dacoop.viewer.panel import (
     NOBODY,
@@ -70,7 +70,7 @@ class Viewer:
         self.kind, self.eta, self.lam = kind, config.eta, config.lam
         self.controller, action_space = self.controller_for(kind)
         arena = load_arena(config.arena)
-        self.allowed_dirs = allowed_dirs(config)
+        self.allowed_dirs, self.save_dirs = allowed_dirs(config), save_dirs(config)
         self.env = PursuitEnv(arena, config.n_pursuers, mode="eval", action_space=action_space)
         self.watcher = ArenaWatcher(config.arena)
         if config.speed not in SPEEDS:
@@ -83,6 +83,12 @@ class Viewer:
         self.episodes_started = 0
         self.pending_arena: Arena | None = None
         self.arena_error: str | None = None
+        self.selected: int | None = None
+        """The obstacle the arena editor works on (its index), if any."""
+        self.edited = False
+        """The running arena was edited in the browser since it was loaded or saved."""
+        self.last_click: np.ndarray | None = None
+        """The last clicked point of the floor: where the editor adds a box."""
         self.ended_s: float | None = None
         """When the episode ended (its last frame stays on screen); None while it runs."""
         self.due_s = 0.0
@@ -93,7 +99,8 @@ class Viewer:
         self.server = make_server(config.host, config.port, "dacoop viewer")
         self.notices = Notices(self.server)
         self.controls = Controls(self.server, self.commands, config, kind, self.unavailable, self.env.arena, self.env.n)
-        self.renderer = Renderer(self.server, shown={"sensing": False})
+        self.renderer = Renderer(self.server, shown={"sensing": False},
+                                 edit=lambda *command: self.commands.put(command))
         self.writer = EpisodeWriter(self.notices.show, self.controls.saved)
         self._sim = threading.Thread(target=self._run, name="dacoop-viewer-sim", daemon=True)
 
@@ -153,7 +160,7 @@ class Viewer:
             action(*args)
             return True
         except (ArenaError, ValueError) as error:
-            self.notices.show("Cannot do that", str(error), color="red")
+            self.notices.show("Cannot do that", str(error), color="red", replaces="command")
         except Exception as error:
             traceback.print_exc(file=sys.stderr)
             self.notices.show("Viewer error", f"{type(error).__name__}: {error}", color="red")
@@ -239,6 +246,7 @@ class Viewer:
         if self.pending_arena is not None:
             arena, self.pending_arena = self.pending_arena, None
             self.rebuild(arena, self.env.n if self.env.n <= arena.max_pursuers() else None)
+            self.forget_edits()
             self.notices.show("Arena reloaded", f"{self.watcher.path}: {arena.name}, {len(arena.obstacles)} obstacles",
                               replaces="arena")
         self.obs, _ = self.env.reset(seed=self.seed)
@@ -287,6 +295,11 @@ class Viewer:
             self.teleop = None
         self.controls.take.options = agent_options(self.env.n)
         self.controls.take.value = NOBODY if self.teleop is None else agent_label(self.teleop.agent)
+
+    def forget_edits(self) -> None:
+        """An arena from a file runs: the editor starts afresh on it."""
+        self.selected, self.edited = None, False
+        self.controls.show_obstacle(self.env.arena, None, False)
 
     def take_over(self, agent: int | str) -> None:
         """Teleop of the agent, starting along its heading."""

@@ -123,12 +123,14 @@ def add_view_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def live_view_from_args(args: argparse.Namespace):
-    """A started LiveView (its address printed) if --view was given, else None."""
+    """A started LiveView (its address printed) if --view was given, else None; for `dacoop
+    train`, with the learning curve of its run folder (--out, or --resume's)."""
     if not getattr(args, "view", False):
         return None
     from dacoop.viewer.live import LiveView
 
-    view = LiveView(args.view_host, args.view_port)
+    run = (args.resume or args.out) if getattr(args, "command", None) == "train" else None
+    view = LiveView(args.view_host, args.view_port, run=run)
     _warn_if_exposed(args.view_host, "dacoop")
     print(f"dacoop: live view at {view.url}", flush=True)
     return view

@@ -6,7 +6,9 @@ the simulation thread carries it out with ``COMMANDS[name](viewer, *args)`` on i
 be done raises (ValueError with the reason); the simulation thread reports it and goes on.
 
 The "Arena file" box may name any path, and the viewer may serve beyond loopback: it opens
-only shipped arenas and .json files in the `allowed_dirs`.
+only shipped arenas and .json files in the `allowed_dirs`, and "Save as arena file" writes
+only .json files in the `save_dirs` (those folders but the shipped arenas'), replacing no file
+but an arena file.
 """
 
 from __future__ import annotations
@@ -15,8 +17,13 @@ import dataclasses
 import time
 from pathlib import Path
 
-from dacoop.sim.arena import load_arena, shipped_arenas
+import numpy as np
+
+from dacoop.files import atomic_file
+from dacoop.sim.arena import ArenaError, arena_summary, load_arena, shipped_arenas
 from dacoop.sim.env import EVADER
+from dacoop.sim.generate import arena_json
+from dacoop.viewer.editor import extent, moved, obstacle_label, resized, with_box, without
 from dacoop.viewer.panel import ARENA_FILE, NOBODY
 from dacoop.viewer.settings import APF_KINDS, SPEEDS, ViewerConfig, build_controller
 from dacoop.viewer.watch import ArenaWatcher, arena_file
@@ -25,13 +32,23 @@ from dacoop.viewer.watch import ArenaWatcher, arena_file
 def allowed_dirs(config: ViewerConfig) -> tuple[Path, ...]:
     """The folders the browser's arena box may load .json files from: the shipped arenas',
     the folder of the arena the viewer was started with, and config.allow_dirs."""
+    shipped = _shipped_dir()
+    return save_dirs(config) + (() if shipped is None else (shipped,))
+
+
+def save_dirs(config: ViewerConfig) -> tuple[Path, ...]:
+    """The folders the browser may save arena files into: those it may load them from but the
+    shipped arenas' (which are never overwritten)."""
     folders = [*config.allow_dirs]
     if config.arena not in shipped_arenas():
         folders.append(Path(config.arena).parent)
+    shipped = _shipped_dir()
+    return tuple(folder for folder in (Path(f).resolve() for f in folders) if folder != shipped)
+
+
+def _shipped_dir() -> Path | None:
     shipped = arena_file(shipped_arenas()[0]) if shipped_arenas() else None
-    if shipped is not None:
-        folders.append(shipped.parent)
-    return tuple(Path(folder).resolve() for folder in folders)
+    return None if shipped is None else shipped.parent.resolve()
 
 
 def may_open(source: str, folders: tuple[Path, ...]) -> bool:
@@ -158,12 +175,105 @@ def _arena(viewer, source: str) -> None:
     viewer.watcher = ArenaWatcher(source)
     viewer.pending_arena, viewer.arena_error = None, None
     viewer.rebuild(arena, viewer.env.n if viewer.env.n <= arena.max_pursuers() else None)
+    viewer.forget_edits()
     controls = viewer.controls
     if source in shipped_arenas():
         controls.arena.value = source
     else:
         controls.arena.value, controls.arena_path.value = ARENA_FILE, source
     viewer.start_episode()
+
+
+# -- Edit arena -----------------------------------------------------------------------------
+
+
+def _select_obstacle(viewer, index: int | None) -> None:
+    viewer.selected = index
+    viewer.controls.show_obstacle(viewer.env.arena, index, viewer.edited)
+
+
+def _move_obstacle(viewer, index: int, offset) -> None:
+    """A drag: obstacle `index` moved by offset (dx, dy)."""
+    viewer.selected = index
+    _edit(viewer, moved(viewer.env.arena, index, offset), f"moved by ({offset[0]:+.2f}, {offset[1]:+.2f}) m")
+
+
+def _place_obstacle(viewer, centre) -> None:
+    """The selected obstacle's centre typed in."""
+    index = _selected(viewer)
+    offset = np.asarray(centre, dtype=float) - extent(viewer.env.arena.obstacles[index])[0]
+    _edit(viewer, moved(viewer.env.arena, index, offset), "placed", typed=True)
+
+
+def _resize_obstacle(viewer, size) -> None:
+    """The selected obstacle's width and height typed in."""
+    _edit(viewer, resized(viewer.env.arena, _selected(viewer), size), "resized", typed=True)
+
+
+def _add_box(viewer) -> None:
+    arena = viewer.env.arena
+    centre = viewer.last_click if viewer.last_click is not None else np.array(arena.size_m) / 2.0
+    edited = with_box(arena, centre)
+    viewer.selected = len(edited.obstacles) - 1
+    _edit(viewer, edited, "added")
+
+
+def _remove_obstacle(viewer) -> None:
+    index = _selected(viewer)
+    edited, label = without(viewer.env.arena, index), _selected_label(viewer)
+    viewer.selected = None
+    _edit(viewer, edited, f"{label} removed")
+
+
+def _selected(viewer) -> int:
+    if viewer.selected is None:
+        raise ValueError("select an obstacle first: click it, or pick it in Edit arena's Obstacle list")
+    return viewer.selected
+
+
+def _selected_label(viewer) -> str:
+    return obstacle_label(viewer.selected, viewer.env.arena.obstacles[viewer.selected])
+
+
+def _edit(viewer, arena, what: str, typed: bool = False) -> None:
+    """Run the edited arena from a new episode and say what changed (`what`, after the selected
+    obstacle's name if one is). An edit that fails raised before getting here (ArenaError: the
+    viewer says why and keeps its arena). typed: the editor's numbers are being typed in, so
+    only its status line follows."""
+    viewer.pending_arena = None  # an edit overrides a changed file that waits for the next episode
+    viewer.rebuild(arena, viewer.env.n)
+    viewer.edited = True
+    if typed:
+        viewer.controls.show_edit_status(arena, viewer.selected, True)
+    else:
+        viewer.controls.show_obstacle(arena, viewer.selected, True)
+    # In the place of the last refusal ("Cannot do that"), so an edit that works clears one that did not.
+    viewer.notices.show("Arena edited", what if viewer.selected is None else f"{_selected_label(viewer)} {what}",
+                        replaces="command")
+    viewer.start_episode()
+
+
+def _save_arena(viewer, path: str, client_id: int | None = None) -> None:
+    """Write the running arena to path (a .json file in a save folder), then watch that file."""
+    if not path:
+        raise ValueError("type the path of the arena file to write (ending in .json) in Save as first")
+    if not may_open(path, viewer.save_dirs):
+        raise ValueError(f"{path!r} is not a file this viewer may write: name a .json file in --arena's folder or "
+                         f"an --allow-dir folder (the shipped arenas are never overwritten)")
+    if Path(path).exists():
+        try:
+            load_arena(path)
+        except ArenaError:
+            raise ValueError(f"{path} exists and is no arena file: not overwritten") from None
+    arena = viewer.env.arena
+    with atomic_file(path) as f:
+        f.write(arena_json(arena).encode())
+    viewer.watcher = ArenaWatcher(path)  # the saved file is the one watched from now on
+    viewer.edited = False
+    controls = viewer.controls
+    controls.arena.value, controls.arena_path.value = ARENA_FILE, path
+    controls.show_edit_status(arena, viewer.selected, False)
+    viewer.notices.show("Arena saved", f"{path}: {arena_summary(arena)}", client_id, replaces="command")
 
 
 # -- Teleop ---------------------------------------------------------------------------------
@@ -183,6 +293,7 @@ def _take(viewer, label: str) -> None:
 
 
 def _click(viewer, point) -> None:
+    viewer.last_click = point  # where "Add box" puts a box
     if viewer.teleop is not None:
         viewer.teleop.steer_to(point)
         viewer.republish()
@@ -225,6 +336,13 @@ COMMANDS = {
     "lambda": _lambda,
     "pursuers": _pursuers,
     "arena": _arena,
+    "select_obstacle": _select_obstacle,
+    "move_obstacle": _move_obstacle,
+    "place_obstacle": _place_obstacle,
+    "resize_obstacle": _resize_obstacle,
+    "add_box": _add_box,
+    "remove_obstacle": _remove_obstacle,
+    "save_arena": _save_arena,
     "take": _take,
     "click": _click,
     "turn": _turn,

@@ -5,7 +5,8 @@ waits, and frames that arrive faster than `max_fps` are skipped) on its own thre
 with the "Show" checkboxes, the episode panel and each client's top-down camera. Nothing is
 drawn while no browser is connected; a browser that connects gets the current scene.
 
-`LiveView` puts a Renderer behind the two calls a training or evaluation loop needs::
+`LiveView` puts a Renderer behind the two calls a training or evaluation loop needs (and,
+given a training run's folder, the run's learning curve in the panel, dacoop.viewer.curve)::
 
     view = LiveView("127.0.0.1", 8080)
     print(view.url)
@@ -28,10 +29,12 @@ import sys
 import threading
 import time
 import traceback
+from pathlib import Path
 
 import viser
 
 from dacoop.sim.env import Snapshot
+from dacoop.viewer.curve import TrainingCurve
 from dacoop.viewer.panel import q_grid_html, status_markdown
 from dacoop.viewer.scene import CAMERA_FOV_RAD, LAYERS, Frame, SceneView, legend_html, top_down_camera
 from dacoop.viewer.teleop import HOTKEYS, TURN_STEP_RAD
@@ -113,7 +116,8 @@ def exposure_warning(host: str) -> str | None:
     if is_loopback(host):
         return None
     return (f"warning: serving on {host}, beyond this machine: anyone who can reach it can watch, change the "
-            f"controller, take over agents, save recordings and load the arenas this viewer allows")
+            f"controller, take over agents, save recordings, load the arenas this viewer allows and write arena "
+            f"files into their folders")
 
 
 def set_top_down(camera: viser.CameraHandle | viser.InitialCameraConfig, arena) -> None:
@@ -133,8 +137,10 @@ def set_top_down(camera: viser.CameraHandle | viser.InitialCameraConfig, arena) 
 class Renderer:
     """Draws submitted frames on its own thread, at most max_fps a second, in every browser."""
 
-    def __init__(self, server: viser.ViserServer, max_fps: float = MAX_FPS, shown: dict[str, bool] | None = None):
-        self.server = server
+    def __init__(self, server: viser.ViserServer, max_fps: float = MAX_FPS, shown: dict[str, bool] | None = None,
+                 edit=None):
+        """edit: what the obstacles' clicks and drags are handed to (SceneView); None: they are not editable."""
+        self.server, self.edit = server, edit
         self.min_interval_s = 1.0 / max_fps
         self.shown = {layer: True for layer in LAYERS} | (shown or {})
         self._slot: tuple[Frame, str] | None = None
@@ -239,7 +245,7 @@ class Renderer:
         if view is None or (view.arena is not s.arena and view.arena != s.arena) or view.n != len(s.pursuer_positions):
             if view is not None:
                 view.remove()
-            self._view = SceneView(self.server, s.arena, len(s.pursuer_positions), self.shown)
+            self._view = SceneView(self.server, s.arena, len(s.pursuer_positions), self.shown, self.edit)
             if self._arena != s.arena:
                 self._arena = s.arena
                 set_top_down(self.server.initial_camera, s.arena)
@@ -258,9 +264,11 @@ class LiveView:
     """A browser view of someone else's loop: cheap to ask, never blocks, skips frames freely."""
 
     def __init__(self, host: str = "127.0.0.1", port: int = 8080, max_fps: float = MAX_FPS,
-                 title: str = "dacoop live"):
+                 title: str = "dacoop live", run: str | Path | None = None):
+        """run: a training run's folder, whose learning curve the panel then follows (TrainingCurve)."""
         self.server = make_server(host, port, title)
         self.renderer = Renderer(self.server, max_fps)
+        self.curve = None if run is None else TrainingCurve(self.server, run)
         self._min_interval_s = 1.0 / max_fps
         self._next_s = 0.0
         self._closed = threading.Event()
@@ -310,6 +318,8 @@ class LiveView:
 
     def close(self) -> None:
         self._closed.set()
+        if self.curve is not None:
+            self.curve.close()
         self.renderer.close()
         stop_server(self.server)
 

@@ -4,8 +4,9 @@ The text is pure formatting from a Snapshot (and the viewer's state) to Markdown
 strings, so it is cheap to test and the same for the live viewer, training runs and replays:
 status and per-pursuer table, Q-value grids, watched-episode stats, the viewer's own lines.
 
-`Controls` builds the viewer's Run, Setup, Teleop and Record folders; each of its callbacks only
-queues a command (dacoop.viewer.commands). `Notices` shows notifications in the browsers.
+`Controls` builds the viewer's Run, Setup, Edit arena, Teleop and Record folders; each of its
+callbacks only queues a command (dacoop.viewer.commands). `Notices` shows notifications in the
+browsers.
 """
 
 from __future__ import annotations
@@ -18,9 +19,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dacoop.control.evaluate import EpisodeResult, wilson_interval
-from dacoop.sim.arena import Arena, shipped_arenas
+from dacoop.sim.arena import Arena, Circle, shipped_arenas
 from dacoop.sim.env import EVADER, Snapshot
 from dacoop.sim.params import ETAS, LAMBDAS
+from dacoop.viewer.editor import NEW_BOX_M, SNAP_M, describe, extent, obstacle_label, obstacle_options
 from dacoop.viewer.settings import APF_KINDS, CONTROLLER_NAMES, SPEEDS, ViewerConfig
 from dacoop.viewer.teleop import HOTKEYS, Teleop, click_point
 
@@ -180,7 +182,7 @@ class Notices:
 
 
 class Controls:
-    """The viewer's Run, Setup, Teleop and Record folders, its teleop hotkeys and arena clicks.
+    """The viewer's Run, Setup, Edit arena, Teleop and Record folders, its teleop hotkeys and arena clicks.
 
     Every callback only queues a command on `commands`. The simulation thread sets the
     handles' values back (the seed as episodes advance, the team after a new arena); a value
@@ -231,6 +233,7 @@ class Controls:
             self.arena_path = gui.add_text("Arena file", "" if shipped else config.arena)
             load = gui.add_button("Load arena file")
             load.on_click(lambda _: self._put("arena", self.arena_path.value.strip()))
+        self._build_editor(gui, config, arena)
         with gui.add_folder("Teleop", order=4):
             self.take = gui.add_dropdown("Take over", agent_options(n_pursuers))
             self._on_input(self.take, "take")
@@ -254,6 +257,56 @@ class Controls:
             self.saved = gui.add_markdown(
                 f"Every episode is saved to `{config.record_dir}`." if config.record_dir
                 else "Saves the current episode (or the last one, just after it ended).")
+
+    def _build_editor(self, gui, config: ViewerConfig, arena: Arena) -> None:
+        with gui.add_folder("Edit arena", order=3.5, expand_by_default=False):
+            gui.add_markdown(f"Drag an obstacle to move it; click it (or pick it below) to place or size it "
+                             f"by numbers. **Add box**: a {NEW_BOX_M:g} m box where the floor was last clicked. "
+                             f"Each edit starts a new episode.")
+            self.obstacle = gui.add_dropdown("Obstacle", obstacle_options(arena))
+            self.obstacle.on_update(lambda event: event.client is not None and self._put(
+                "select_obstacle", self._obstacle_index(event.target.value)))
+            self.centre_x = gui.add_number("Centre x (m)", 0.0, step=SNAP_M, visible=False)
+            self.centre_y = gui.add_number("Centre y (m)", 0.0, step=SNAP_M, visible=False)
+            self.width = gui.add_number("Width (m)", NEW_BOX_M, min=SNAP_M, step=SNAP_M, visible=False)
+            self.height = gui.add_number("Height (m)", NEW_BOX_M, min=SNAP_M, step=SNAP_M, visible=False)
+            for name, pair in (("place_obstacle", (self.centre_x, self.centre_y)),
+                               ("resize_obstacle", (self.width, self.height))):
+                for handle in pair:
+                    handle.on_update(lambda event, name=name, pair=pair: event.client is not None and self._put(
+                        name, tuple(float(h.value) for h in pair)))
+            edits = gui.add_button_group("", ("Add box", "Remove"))
+            edits.on_click(lambda event: self._put("add_box" if event.target.value == "Add box" else "remove_obstacle"))
+            self.edit_status = gui.add_markdown("")
+            shipped = config.arena in shipped_arenas()
+            self.save_path = gui.add_text("Save as", "" if shipped else config.arena,
+                                          hint="a .json file in --arena's folder or an --allow-dir "
+                                               "(never the shipped arenas'); then the arena file the viewer runs")
+            gui.add_button("Save as arena file").on_click(
+                lambda event: self._put("save_arena", self.save_path.value.strip(), event.client_id))
+
+    def _obstacle_index(self, label: str) -> int | None:
+        k = self.obstacle.options.index(label)
+        return None if k == 0 else k - 1
+
+    def show_obstacle(self, arena: Arena, index: int | None, edited: bool) -> None:
+        """The editor's fields for obstacle `index` of the arena (None: no obstacle selected)."""
+        self.obstacle.options = obstacle_options(arena)
+        self.obstacle.value = self.obstacle.options[0 if index is None else index + 1]
+        ob = None if index is None else arena.obstacles[index]
+        if ob is not None:
+            (self.centre_x.value, self.centre_y.value), (self.width.value, self.height.value) = extent(ob)
+        self.centre_x.visible = self.centre_y.visible = self.width.visible = ob is not None
+        self.height.visible = ob is not None and not isinstance(ob, Circle)
+        self.width.label = "Diameter (m)" if isinstance(ob, Circle) else "Width (m)"
+        self.show_edit_status(arena, index, edited)
+
+    def show_edit_status(self, arena: Arena, index: int | None, edited: bool) -> None:
+        ob = None if index is None else arena.obstacles[index]
+        lines = [] if ob is None else [f"**{obstacle_label(index, ob)}**: {describe(ob)}"]
+        if edited:
+            lines.append("*edited here, not saved yet*")
+        self.edit_status.content = "  \n".join(lines)
 
     def _put(self, *command) -> None:
         self._commands.put(command)

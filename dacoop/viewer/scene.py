@@ -9,7 +9,8 @@ Node names (tests and the replay page rely on them): ``/robots/{i}`` is pursuer 
 position is the pursuer's centre, z = 0), ``/robots/evader`` the evader, each with a child
 ``heading`` frame turned to the robot's heading. The force arrows are one node per kind,
 ``/forces/F_a``, ``/forces/F_r``, ``/forces/F_in`` and ``/forces/F``, drawn from each pursuer's
-centre with ``ARROW_M_PER_UNIT`` metres per unit of force, capped at ``ARROW_MAX_M``.
+centre with ``ARROW_M_PER_UNIT`` metres per unit of force, capped at ``ARROW_MAX_M`` and
+clipped to the arena's walls.
 
 The world is the arena's plane z = 0 with +y up on screen; `top_down_camera` gives the
 narrow-angle camera high above that shows the whole arena (viser has no orthographic camera).
@@ -26,6 +27,7 @@ import numpy as np
 from dacoop.sim.arena import Arena, Circle
 from dacoop.sim.env import EVADER, Snapshot
 from dacoop.sim.params import EVADER_SPEED_MPS, WorldParams
+from dacoop.viewer.editor import snapped
 
 LAYERS = ("sensing", "trails", "labels", "F_a", "F_r", "F_in", "F")
 """What the "Show" checkboxes switch on and off."""
@@ -141,14 +143,27 @@ def heading_wxyz(headings: np.ndarray) -> np.ndarray:
     return np.column_stack([np.cos(half), np.zeros_like(half), np.zeros_like(half), np.sin(half)])
 
 
-def force_arrows(positions: np.ndarray, forces: np.ndarray, z_m: float, shown: np.ndarray) -> np.ndarray:
-    """(N, 2, 3) arrow start and end points; rows not shown (or zero) go under the floor."""
+def clip_to_arena(starts: np.ndarray, ends: np.ndarray, size_m: tuple[float, float]) -> np.ndarray:
+    """(N, 2) ends of the segments from (N, 2) starts inside the rectangle [0, width] x [0, height],
+    shortened where they would cross its walls."""
+    delta = ends - starts
+    limits = np.where(delta > 0.0, np.asarray(size_m) - starts, -starts)  # how far each axis may go
+    with np.errstate(divide="ignore", invalid="ignore"):
+        reach = np.where(delta != 0.0, limits / delta, np.inf)
+    t = np.clip(reach.min(axis=1), 0.0, 1.0)
+    return starts + delta * t[:, None]
+
+
+def force_arrows(positions: np.ndarray, forces: np.ndarray, z_m: float, shown: np.ndarray,
+                 size_m: tuple[float, float]) -> np.ndarray:
+    """(N, 2, 3) arrow start and end points, clipped to the arena of size_m; rows not shown (or
+    zero) go under the floor."""
     length = np.sqrt((forces**2).sum(axis=1))
     drawn = np.minimum(ARROW_M_PER_UNIT * length, ARROW_MAX_M)
     scale = np.divide(drawn, length, out=np.zeros_like(length), where=length > 0.0)
     points = np.empty((len(positions), 2, 3))
     points[:, 0, :2] = positions
-    points[:, 1, :2] = positions + forces * scale[:, None]
+    points[:, 1, :2] = clip_to_arena(positions, positions + forces * scale[:, None], size_m)
     visible = shown & (length > 0.0)
     points[:, :, 2] = np.where(visible, z_m, _HIDDEN_Z_M)[:, None]
     return points
@@ -171,10 +186,15 @@ def evader_label(s: Snapshot, teleop: bool) -> str:
 
 
 class SceneView:
-    """The scene nodes of one arena and team; `draw` updates them, `remove` deletes them."""
+    """The scene nodes of one arena and team; `draw` updates them, `remove` deletes them.
 
-    def __init__(self, server, arena: Arena, n_pursuers: int, shown: dict[str, bool] | None = None):
-        self.server, self.arena, self.n = server, arena, n_pursuers
+    With `edit` (a function taking a command, see dacoop.viewer.commands), the obstacles answer
+    the mouse: a click gives ``edit("select_obstacle", k)``; a drag selects obstacle k, moves it
+    on screen in whole SNAP_M steps and, on release, gives ``edit("move_obstacle", k, (dx, dy))``.
+    """
+
+    def __init__(self, server, arena: Arena, n_pursuers: int, shown: dict[str, bool] | None = None, edit=None):
+        self.server, self.arena, self.n, self.edit = server, arena, n_pursuers, edit
         self.shown = {layer: True for layer in LAYERS} | (shown or {})
         self._handles: list = []
         self._last: dict = {}
@@ -210,12 +230,38 @@ class SceneView:
             name = f"/arena/obstacles/{k}"
             if isinstance(obstacle, Circle):
                 (x, y), r = obstacle.center_m, obstacle.radius_m
-                self._add("add_cylinder", name, radius=r, height=0.1, color=WALL, position=(x, y, 0.05),
-                          cast_shadow=False, receive_shadow=False)
+                handle = self._add("add_cylinder", name, radius=r, height=0.1, color=WALL, position=(x, y, 0.05),
+                                   cast_shadow=False, receive_shadow=False)
             else:
                 vertices, faces = prism(obstacle.polygon_vertices(), 0.1)
-                self._add("add_mesh_simple", name, vertices, faces, color=WALL, flat_shading=True,
-                          cast_shadow=False, receive_shadow=False)
+                handle = self._add("add_mesh_simple", name, vertices, faces, color=WALL, flat_shading=True,
+                                   cast_shadow=False, receive_shadow=False)
+            if self.edit is not None:
+                self._make_editable(k, handle)
+
+    def _make_editable(self, k: int, handle) -> None:
+        # Async callbacks run in order on viser's event loop (threaded ones may not); they only
+        # move this node on screen and queue commands.
+        at_rest = np.array(handle.position)
+        grab = {}
+
+        @handle.on_click
+        async def _(event) -> None:
+            self.edit("select_obstacle", k)
+
+        @handle.on_drag
+        async def _(event) -> None:
+            if event.phase == "start":
+                grab["xy"] = np.array(event.start_position[:2])
+                self.edit("select_obstacle", k)
+            offset = snapped(np.array(event.end_position[:2]) - grab["xy"])
+            if not self._handles:  # the scene was rebuilt meanwhile
+                return
+            # Released, the node goes back to rest: the edited arena's scene replaces it, and a
+            # refused edit leaves the obstacle where it was.
+            handle.position = at_rest + ((0.0, 0.0, 0.0) if event.phase == "end" else (*offset, 0.0))
+            if event.phase == "end" and offset.any():
+                self.edit("move_obstacle", k, tuple(float(v) for v in offset))
 
     def _add_robot(self, key: str, color, label: str) -> dict:
         root = f"/robots/{key}"
@@ -318,7 +364,8 @@ class SceneView:
             active = ~s.captured
             for kind in FORCES:
                 if self.shown[kind]:
-                    self._arrows[kind].points = force_arrows(positions, getattr(s, kind), _ARROW_Z_M[kind], active)
+                    self._arrows[kind].points = force_arrows(positions, getattr(s, kind), _ARROW_Z_M[kind],
+                                                             active, self.arena.size_m)
             if self.shown["trails"]:
                 trail = np.concatenate([np.asarray(self._trail), np.zeros((TRAIL_POINTS, n + 1, 1))], axis=2)
                 self._trails.points = np.stack([trail[:-1], trail[1:]], axis=2).reshape(-1, 2, 3)
