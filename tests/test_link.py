@@ -136,6 +136,9 @@ def test_a_dropped_port_is_reconnected_when_it_comes_back(server, link):
         assert wait_until(lambda: server.states()[3] == RobotState.MOVING)
     assert link.counters().reconnects == 1
     assert link.counters().send_failures >= 1
+    # Telemetry flows again: a first message after the reconnect (on a busy machine it may
+    # not have come yet), then a newer one.
+    assert wait_until(lambda: link.telemetry(3) is not None)
     received = link.telemetry(3).received_s
     assert wait_until(lambda: link.telemetry(3).received_s > received)
 
