@@ -349,6 +349,8 @@ class _Loop:
         self.bar = tqdm(total=self.recipe.episodes, initial=state.episodes, disable=not progress, unit="ep",
                         dynamic_ncols=True)
         self.obs: list = [None] * self.recipe.n_envs
+        self.returns = [0.0] * self.recipe.n_envs
+        """Each environment's episode so far: the sum of its steps' mean reward over the pursuers."""
         self.running: list[bool] = []
         self.in_flight = self.block_end = 0
 
@@ -371,6 +373,7 @@ class _Loop:
 
     def start(self, e: int) -> None:
         self.obs[e], _ = self.envs[e].reset(seed=int(self.state.rng.integers(2**63)))
+        self.returns[e] = 0.0
         self.nstep.drop(e)
 
     def act(self, epsilon: float) -> list[_Step]:
@@ -405,6 +408,7 @@ class _Loop:
         transitions: dict[int, list] = {w: [] for w in self.widths}
         reward_std, clip = self.state.reward_std, self.recipe.reward_clip
         for step in steps:
+            self.returns[step.env] += float(step.rewards.mean())
             acted = np.flatnonzero(step.info["active"])
             reward_std.update(step.rewards[acted])
             scaled = np.clip(step.rewards / reward_std.std, -clip, clip)
@@ -423,6 +427,7 @@ class _Loop:
         self.recent.append(step.info["outcome"] == "success")
         self.metrics.write({
             "episode": state.episodes, "outcome": step.info["outcome"], "steps": step.info["step"],
+            "return": round(self.returns[step.env], 3),
             "epsilon": round(epsilon, 4), "loss": None if math.isnan(self.loss) else round(self.loss, 5),
             "updates": self.learner.updates, "replay": self.stored(), "wall_s": round(self.wall_s(), 1)})
         self.bar.update(1)
