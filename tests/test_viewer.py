@@ -282,9 +282,18 @@ def test_a_file_that_is_no_recording_is_refused(tmp_path):
         load_recording(tmp_path / "y.npz")
 
 
-def test_html_page_embeds_the_episode():
+def test_html_page_embeds_the_episode_with_its_box_and_legend():
+    from dacoop.viewer.scene import LEGEND
+
     page = recording_html(_short_recording())
     assert page.startswith("<!doctype html>") and "window.__VISER_EMBED_DATA__=" in page
+    box = page[page.index('<details class="dacoop-replay"'):]
+    # The box is the page's last part, after the player, with web/dacoop.css inlined.
+    assert box.index("</details>") < box.index("</body>")
+    assert ".dacoop-swatch {" in page and "$style" not in page
+    assert "<summary>training: not ended</summary>" in box  # 30 steps: the episode is running
+    assert "seed: 5<br>outcome: not ended<br>length: 30 steps, 3.0 s<br>teleop: True" in box
+    assert all(text in box for _, text in LEGEND)
 
 
 # -- the simulation thread through its command queue ------------------------------------------
@@ -662,3 +671,26 @@ def test_reloads_and_errors_are_logged_on_the_terminal(tmp_path, capsys):
     assert f"dacoop view: Arena file error: still running the last good arena: {path}: obstacles[0].x_m" in err
     assert f"dacoop view: Arena file fixed: {path}: reloads at the next episode" in err
     assert f"dacoop view: Arena reloaded: {path}: training, 6 obstacles" in err
+
+
+def test_the_viewer_plays_a_scan_layout_policy_with_side_actions(tmp_path):
+    from dacoop.control.policy import load_policy, save_checkpoint, widen
+
+    wide = widen(load_policy("default"), "scan", "dacoop-side")
+    save_checkpoint(tmp_path / "wide.pt", wide.network, wide.metadata)
+    viewer = Viewer(ViewerConfig(port=0, seed=3, policy=str(tmp_path / "wide.pt")))
+    try:
+        assert viewer.unavailable == {} and viewer.kind == "policy"
+        assert (viewer.env.observation, viewer.env.action_space) == ("scan", "dacoop-side")
+        viewer.start()
+        viewer.commands.put(("pause",))
+        viewer.commands.put(("step",))
+        wait_until(lambda: viewer.env.step_count >= 1 and viewer.commands.empty(), what="a policy step")
+        frame = viewer._frames[-1]
+        # The panel's grid shows each pair's best side: for the widened policy, the rule's.
+        assert frame.q_values.shape == (3, 24)
+        np.testing.assert_array_equal(frame.q_values, viewer.controller.q_values[:, :24])
+        viewer.commands.put(("controller", "apf"))  # the APF reads the paper's layout again
+        wait_until(lambda: viewer.kind == "apf" and viewer.env.observation == "paper", what="the APF controller")
+    finally:
+        viewer.close()

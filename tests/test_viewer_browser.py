@@ -298,7 +298,33 @@ def test_the_legend_names_every_colour_and_mark(page, viewer):
     page.get_by_text("Legend", exact=True).click()
     for _, text in LEGEND:
         page.get_by_text(text, exact=True).wait_for(timeout=10_000)
+    # web/dacoop.css reached the page: an empty span is only a square because of it.
+    size = page.locator(".dacoop-swatch").first.evaluate("e => [e.offsetWidth, e.offsetHeight]")
+    assert size[0] > 5 and size[0] == size[1]
     page.get_by_text("Legend", exact=True).click()  # folded again, as the next tests expect
+
+
+def test_a_replay_page_plays_offline_with_its_box_and_legend(page, viewer, tmp_path):
+    from dacoop.viewer.recording import recording_html
+    from dacoop.viewer.scene import LEGEND
+
+    file = tmp_path / "episode.html"
+    file.write_text(recording_html(viewer.episode_recording()), encoding="utf-8")
+    context = page.context.browser.new_context(offline=True)  # nothing but the file
+    other = context.new_page()
+    try:
+        other.goto(file.as_uri())
+        other.wait_for_function("window.__viserMutable?.nodeRefFromName?.['/robots/0'] !== undefined",
+                                timeout=30_000)
+        box = other.locator("details.dacoop-replay")
+        assert box.locator("summary").inner_text().startswith("training: ")
+        assert "controller: APF" in box.inner_text() and "seed: 3" in box.inner_text()
+        legend = box.get_by_text(LEGEND[0][1], exact=True)
+        assert legend.is_visible()
+        box.locator("summary").click()  # folds to its title line
+        wait_until(lambda: not legend.is_visible(), what="the box to fold")
+    finally:
+        context.close()
 
 
 def field(page, label: str):
@@ -367,6 +393,17 @@ def test_live_view_draws_what_a_loop_publishes(page):
                    and np.allclose(browser_xy(other, "/robots/3"), s.pursuer_positions[3], atol=1e-6),
                    what="the published frame")
         other.wait_for_function("document.body.innerText.includes('training episode 1')", timeout=10_000)
+        # A generalist run's next block plays another arena with another team: the view follows.
+        from dacoop.sim.generate import SEEDS, generate_arena
+
+        env = PursuitEnv(generate_arena(SEEDS["train"][1]), 5)
+        env.reset(seed=0)
+        s = env.snapshot()
+        view.publish(s, "training episode 101")
+        last = f"/arena/obstacles/{len(s.arena.obstacles) - 1}"
+        wait_until(lambda: other.evaluate(NODE_XY, "/robots/4") is not None
+                   and np.allclose(browser_xy(other, "/robots/4"), s.pursuer_positions[4], atol=1e-6)
+                   and other.evaluate(NODE_XY, last) is not None, what="the next block's arena and team")
         other.close()
     finally:
         view.close()
@@ -593,8 +630,7 @@ def test_the_learning_curve_follows_the_run_folder(page, tmp_path):
 def test_train_view_shows_the_learning_curve_live(page, tmp_path):
     """A real `dacoop train --view` (the smoke recipe, 30 episodes): the chart grows while it trains.
 
-    metrics.jsonl reaches the disk in blocks (see docs/viewer.md), and at each checkpoint: one
-    every 10 episodes makes three blocks."""
+    Each episode's line reaches metrics.jsonl as the episode ends (docs/viewer.md)."""
     import subprocess
     import sys
 

@@ -34,6 +34,7 @@ from pathlib import Path
 import viser
 
 from dacoop.sim.env import Snapshot
+from dacoop.viewer.assets import style_tag
 from dacoop.viewer.curve import TrainingCurve
 from dacoop.viewer.panel import q_grid_html, status_markdown
 from dacoop.viewer.scene import CAMERA_FOV_RAD, LAYERS, Frame, SceneView, legend_html, top_down_camera
@@ -187,7 +188,7 @@ class Renderer:
                 box = gui.add_checkbox(LAYER_LABELS[layer], initial_value=self.shown[layer])
                 box.on_update(lambda event, layer=layer: self._request(layer, event.target.value))
         with gui.add_folder("Legend", order=7, expand_by_default=False):
-            gui.add_html(legend_html())
+            gui.add_html(style_tag() + legend_html())
 
     def _request(self, layer: str, visible: bool) -> None:
         self._changes.put((layer, bool(visible)))

@@ -9,7 +9,8 @@ Snapshots equal the recorded ones, so `dacoop replay` draws them with the live v
 
 `recording_html` plays the frames through a private, unconnected viser server while viser's
 scene serializer records the messages, and returns viser's standalone page: the whole browser
-client and the episode in one file that plays offline, at the episode's own pace.
+client and the episode in one file that plays offline, at the episode's own pace, with a box
+(web/replay.html) that says what the episode was and holds the legend.
 `EpisodeWriter` saves both files on a thread of its own, so the viewer never waits for a disk.
 """
 
@@ -29,8 +30,9 @@ from dacoop.files import UserFileError, check_regular_file, safe_file_name
 from dacoop.sim.arena import Arena, parse_arena
 from dacoop.sim.env import Snapshot
 from dacoop.sim.params import N_ACTIONS
+from dacoop.viewer.assets import replay_box
 from dacoop.viewer.live import make_server, set_top_down, stop_server
-from dacoop.viewer.scene import Frame, SceneView
+from dacoop.viewer.scene import Frame, SceneView, legend_html
 
 FORMAT = "dacoop-episode"
 VERSION = 1
@@ -145,9 +147,22 @@ def recording_html(recording: Recording) -> str:
             serializer.insert_sleep(max(0.0, frame.snapshot.time_s - previous_s))
             previous_s = frame.snapshot.time_s
             view.draw(frame)
-        return serializer.as_html()
+        page = serializer.as_html()
     finally:
         stop_server(server)
+    end = page.rindex("</body>")
+    return page[:end] + _replay_box(recording) + page[end:]
+
+
+def _replay_box(recording: Recording) -> str:
+    """The page's box over the player: what the episode was, and the legend."""
+    info, last = recording.info, recording.frames[-1].snapshot
+    details = {"controller": info.get("controller", "?"), "pursuers": len(last.pursuer_positions),
+               "seed": info.get("seed", "?"), "outcome": last.outcome or "not ended",
+               "length": f"{last.step} steps, {last.time_s:.1f} s"}
+    if info.get("teleop"):
+        details["teleop"] = info["teleop"]
+    return replay_box(f"{recording.arena.name}: {details['outcome']}", details, legend_html())
 
 
 def save_episode(directory: str | os.PathLike, stem: str, recording: Recording, html: bool = True) -> list[Path]:

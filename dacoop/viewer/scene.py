@@ -100,12 +100,10 @@ LEGEND = (
 
 
 def legend_html() -> str:
-    """The legend as HTML: a swatch of each colour and what it marks."""
-    rows = "".join(
-        f'<div style="display:flex;align-items:center;gap:0.5em;margin:0.15em 0">'
-        f'<span style="flex:none;width:1em;height:1em;border-radius:0.2em;background:rgb{color}"></span>'
-        f'<span>{text}</span></div>' for color, text in LEGEND)
-    return f'<div style="font-size:0.8em">{rows}</div>'
+    """The legend as HTML: a swatch of each colour and what it marks (styled by web/dacoop.css)."""
+    rows = "".join(f'<div class="dacoop-legend-row"><span class="dacoop-swatch" style="background:rgb{color}">'
+                   f'</span><span>{text}</span></div>' for color, text in LEGEND)
+    return f'<div class="dacoop-legend">{rows}</div>'
 
 
 def top_down_camera(arena: Arena) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
