@@ -187,6 +187,20 @@ def test_a_resumed_run_may_train_longer_with_more_updates_but_change_nothing_els
               progress=False, compile=False)
 
 
+def test_each_episode_line_is_in_the_metrics_file_as_the_episode_ends(tmp_path):
+    from dacoop.learning.train import _Metrics
+
+    # What `train --view`'s curve and a `tail -f` read, with no flush between episodes.
+    metrics = _Metrics(tmp_path, 0)
+    try:
+        for k in (1, 2):
+            metrics.write({"episode": k, "outcome": "timeout", "steps": 1000, "epsilon": 1.0, "loss": None})
+            assert [json.loads(x)["episode"] for x in (tmp_path / "metrics.jsonl").read_text().splitlines()] == \
+                list(range(1, k + 1))
+    finally:
+        metrics.close()
+
+
 def test_tensorboard_scalars_follow_the_metrics_when_installed(tmp_path):
     pytest.importorskip("tensorboard")
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator

@@ -14,7 +14,8 @@ Two recipes:
 
 Either recipe can start from a trained policy's weights (``TrainConfig.init``), to
 fine-tune it, usually with a lower epsilon and a learning rate that ``Recipe.lr_end``
-lowers as it goes; and either can train for several team sizes at once
+lowers as it goes (a paper-layout policy starts a scan-layout, side-action run widened:
+``dacoop.control.policy.widen``); and either can train for several team sizes at once
 (``TrainConfig.teams``: each environment keeps one size, and each size has its own replay,
 since a team's observations are as wide as it is; each update draws its batch from one of
 them, in proportion to what they hold), or in several arenas (``TrainConfig.train_arenas``,
@@ -47,6 +48,7 @@ from dacoop.control.policy import (
     epsilon_greedy,
     load_policy,
     save_checkpoint,
+    widen,
 )
 from dacoop.control.shield import ShieldParams, shielded_step
 from dacoop.files import atomic_file, check_regular_file
@@ -265,8 +267,10 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
         envs = [PursuitEnv(arena, size, mode="train", action_space=config.action_space, observation=config.observation)
                 for arena, size in zip(config.env_arenas(), config.team_sizes())]
     resuming = resume and (run / "state" / "loop.json").exists()
-    # (A resumed run's weights come from its state, not from config.init.)
-    init = load_policy(config.init, expect=config.action_space) if config.init and not resuming else None
+    # (A resumed run's weights come from its state, not from config.init.) A paper policy
+    # starts the scan layout and the side actions as it is (widen).
+    init = (widen(load_policy(config.init), config.observation, config.action_space)
+            if config.init and not resuming else None)
     changes: dict = {}
     if resume:
         saved = load_config(run)
@@ -600,7 +604,9 @@ class _Metrics:
             kept = [entry for entry in read_metrics(run) if entry.get("episode", 0) <= episodes]
             with atomic_file(path) as f:
                 f.write("".join(json.dumps(entry) + "\n" for entry in kept).encode())
-        self.file = open(path, "a")
+        # Line-buffered: each episode's line is in the file as it ends, for the live curve of
+        # `train --view` and anyone who tails the run (one small write an episode costs nothing).
+        self.file = open(path, "a", buffering=1)
         try:
             from torch.utils.tensorboard import SummaryWriter
         except ImportError:
