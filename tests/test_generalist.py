@@ -3,6 +3,7 @@ teammate encoder's symmetry, and training it on generated arenas."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -99,3 +100,60 @@ def test_a_generalist_run_trains_on_generated_arenas_and_its_policy_loads_with_i
     obs, _ = env.reset(seed=0)
     with pytest.raises(CheckpointMismatch, match="reads observation layout dacoop-scan-v1, the environment gives dacoop-obs-v1"):
         PolicyController(policy).step(env, obs)
+
+
+def test_a_widened_policy_chooses_as_the_paper_policy_does():
+    from dacoop.control.policy import SIDE_DISCOUNT, widen
+
+    paper = load_policy("default")
+    wide = widen(paper, "scan", "dacoop-side")
+    assert wide.metadata.layout_version == "dacoop-scan-v1" and wide.network.n_actions == 72
+    for n in (3, 6):
+        obs_paper, _ = PursuitEnv("training", n).reset(seed=4)
+        obs_scan, _ = PursuitEnv("training", n, observation="scan", action_space="dacoop-side").reset(seed=4)
+        q, q_wide = paper.q_values(obs_paper), wide.q_values(obs_scan)
+        # The 48 side actions lie SIDE_DISCOUNT below their pairs, which lowers the dueling mean
+        # by 48 / 72 of it: the rule's 24 gain 2/3 SIDE_DISCOUNT, the sides lose 1/3.
+        np.testing.assert_allclose(q_wide[:, :24] - q, 2 / 3 * SIDE_DISCOUNT, atol=1e-5)
+        np.testing.assert_allclose(q_wide[:, 24:] - np.tile(q, 2), -SIDE_DISCOUNT / 3, atol=1e-5)
+        assert np.array_equal(q_wide.argmax(axis=1), q.argmax(axis=1))
+
+
+def test_widening_goes_only_from_the_paper_layout_to_the_scan_and_from_pairs_to_sides():
+    from dacoop.control.policy import CheckpointMismatch, widen
+
+    wide = widen(load_policy("default"), "scan", "dacoop-side")
+    with pytest.raises(CheckpointMismatch, match="'scan'-layout policy cannot be widened to the 'paper' layout"):
+        widen(wide, "paper", "dacoop-side")
+    with pytest.raises(CheckpointMismatch, match="'heading' actions cannot be widened to 'dacoop-side'"):
+        widen(load_policy("d3qn"), "scan", "dacoop-side")
+
+
+def _generalist_config(out, **changes) -> TrainConfig:
+    recipe = RECIPES["smoke"]
+    return TrainConfig(out=str(out), recipe=recipe.__class__(**{**recipe.__dict__, "episodes": 4, **changes}),
+                       action_space="dacoop-side", observation="scan", teams=(3, 5), generated_arenas=3,
+                       checkpoint_every=4, state_every=2, eval_episodes=2)
+
+
+def test_a_generalist_run_can_start_from_the_paper_policy(tmp_path):
+    from dacoop.control.policy import widen
+
+    # Learning never starts, so the run ends with the weights it began with: the widened policy's.
+    config = dataclasses.replace(_generalist_config(tmp_path / "run", learning_starts=10**9), init="default")
+    run = train(config, progress=False, compile=False)
+    expected = widen(load_policy("default"), "scan", "dacoop-side").network.state_dict()
+    saved = torch.load(run / "last.pt", weights_only=True)["network"]
+    assert all(torch.equal(saved[k], expected[k]) for k in expected)
+
+
+def test_a_resumed_generalist_run_plays_the_same_arenas_and_ends_with_the_same_weights(tmp_path):
+    straight = train(_generalist_config(tmp_path / "a", learning_starts=200), progress=False, compile=False)
+    halted = tmp_path / "b"
+    train(_generalist_config(halted, learning_starts=200), progress=False, compile=False, stop_after_episodes=2)
+    assert json.loads((halted / "state" / "loop.json").read_text())["episodes"] == 2
+    train(_generalist_config(halted, learning_starts=200), resume=True, progress=False, compile=False)
+    a, b = (json.loads((p / "state" / "loop.json").read_text()) for p in (straight, halted))
+    assert a["episodes"] == b["episodes"] == 4 and a["env_steps"] == b["env_steps"]
+    wa, wb = (torch.load(p / "last.pt", weights_only=True)["network"] for p in (straight, halted))
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)

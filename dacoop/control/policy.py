@@ -509,6 +509,46 @@ def average_policies(paths: list[str | os.PathLike]) -> Policy:
     return Policy(network, PolicyMetadata.create(last.action_space, last.arena, last.n_pursuers, recipe, last.episodes))
 
 
+SIDE_DISCOUNT = 0.01
+"""How much less widen() values a pair with a chosen side than the rule's, so that its greedy
+choice stays the original's (an exact tie would leave it to rounding)."""
+
+
+def widen(policy: Policy, layout: str, action_space: str) -> Policy:
+    """The policy as a network of a wider layout and/or the side actions that chooses as it does.
+
+    Issue 28's variant reads more than the paper's numbers and decides more, but the paper's
+    policy is already good in arena (a): starting from it, training learns what the scan and
+    the sides add instead of relearning pursuit from nothing. The new inputs start with zero
+    weight; a "dacoop-side" action starts as its pair under the rule, SIDE_DISCOUNT less valued.
+    """
+    old = policy.metadata
+    if layout != old.layout and LAYOUTS[layout].extends != old.layout:
+        raise CheckpointMismatch(f"a {old.layout!r}-layout policy cannot be widened to the {layout!r} layout")
+    if (old.action_space, action_space) not in (("dacoop", "dacoop-side"), (action_space, action_space)):
+        raise CheckpointMismatch(f"a policy of the {old.action_space!r} actions cannot be widened to {action_space!r}")
+    network = QNetwork(len(action_table(action_space)), LAYOUTS[layout].n_local)
+    state = {name: tensor.clone() for name, tensor in policy.network.state_dict().items()}
+    trunk, n_new = network.parts().trunk[0], network.n_local - old.n_local
+    # (state names come from the old network, laid out as the new one: same module tree)
+    trunk_name = next(name for name, tensor in network.named_parameters() if tensor is trunk.weight)
+    local, features = state[trunk_name].split([old.n_local, state[trunk_name].shape[1] - old.n_local], dim=1)
+    state[trunk_name] = torch.cat([local, local.new_zeros(len(local), n_new), features], dim=1)
+    last = network.parts().advantage[-1]
+    repeat = network.n_actions // old.n_actions
+    for kind in ("weight", "bias"):
+        name = next(name for name, tensor in network.named_parameters() if tensor is getattr(last, kind))
+        state[name] = state[name].repeat(repeat, *([1] * (state[name].dim() - 1)))
+        if kind == "bias":
+            state[name][old.n_actions:] -= SIDE_DISCOUNT
+    network.load_state_dict(state)
+    network.eval()
+    metadata = dataclasses.replace(old, layout_version=LAYOUTS[layout].version, action_space=action_space,
+                                   action_table=action_table(action_space),
+                                   recipe=f"{old.recipe}, widened to {layout} / {action_space}")
+    return Policy(network, metadata)
+
+
 SHIPPED_POLICIES = {"default": "dacoop.pt", "d3qn": "d3qn.pt"}
 """Names of the checkpoints in the package (dacoop/policies/)."""
 

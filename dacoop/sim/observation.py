@@ -42,11 +42,14 @@ class Layout:
 
     version: str
     n_local: int
+    extends: str | None = None
+    """The layout whose local numbers this one's begin with (a policy of that layout can be
+    widened to this one: dacoop.control.policy.widen)."""
 
 
 LAYOUTS = {
     "paper": Layout(LAYOUT_VERSION, N_LOCAL),
-    "scan": Layout("dacoop-scan-v1", N_LOCAL + N_RAYS + 1),
+    "scan": Layout("dacoop-scan-v1", N_LOCAL + N_RAYS + 1, extends="paper"),
 }
 
 

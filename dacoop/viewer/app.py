@@ -68,10 +68,10 @@ class Viewer:
         self.learned, self.unavailable = learned_controllers(config)
         kind = config.controller or ("policy" if "policy" in self.learned else "apf")
         self.kind, self.eta, self.lam = kind, config.eta, config.lam
-        self.controller, action_space = self.controller_for(kind)
+        self.controller, settings = self.controller_for(kind)
         arena = load_arena(config.arena)
         self.allowed_dirs, self.save_dirs = allowed_dirs(config), save_dirs(config)
-        self.env = PursuitEnv(arena, config.n_pursuers, mode="eval", action_space=action_space)
+        self.env = PursuitEnv(arena, config.n_pursuers, mode="eval", **settings)
         self.watcher = ArenaWatcher(config.arena)
         if config.speed not in SPEEDS:
             raise ValueError(f"speed must be one of {', '.join(SPEEDS)}, got {config.speed!r}")
@@ -125,7 +125,7 @@ class Viewer:
         stop_server(self.server)
 
     def controller_for(self, kind: str):
-        """(controller, action space) for a CONTROLLER_NAMES key: a learned one as loaded, an APF
+        """(controller, its environment settings) for a CONTROLLER_NAMES key: a learned one as loaded, an APF
         with the current eta and lambda; ValueError for one that is unavailable."""
         if kind in self.learned:
             return self.learned[kind]
@@ -284,11 +284,13 @@ class Viewer:
             return self._recording(self.env.outcome)
         return self._last_recording
 
-    def rebuild(self, arena: Arena, n: int | None, action_space: str | None = None) -> None:
-        """A new environment: n None means the arena's default team, action_space None the current one."""
+    def rebuild(self, arena: Arena, n: int | None, settings: dict | None = None) -> None:
+        """A new environment: n None means the arena's default team; settings (action_space and
+        observation, as controller_for gives them) None the current ones."""
         n = arena.default_pursuers if n is None else n
         arena.check_pursuers(n)
-        self.env = PursuitEnv(arena, n, mode="eval", action_space=action_space or self.env.action_space)
+        settings = settings or {"action_space": self.env.action_space, "observation": self.env.observation}
+        self.env = PursuitEnv(arena, n, mode="eval", **settings)
         self.controls.pursuers.max = arena.max_pursuers()
         self.controls.pursuers.value = n
         if self.teleop is not None and self.teleop.agent != EVADER and self.teleop.agent >= n:

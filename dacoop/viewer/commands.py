@@ -106,13 +106,13 @@ def _seed(viewer, seed: int) -> None:
 
 
 def _controller(viewer, kind: str) -> None:
-    controller, action_space = viewer.controller_for(kind)
+    controller, settings = viewer.controller_for(kind)
     viewer.kind, viewer.controller = kind, controller
     controls = viewer.controls
     controls.eta.visible = controls.lam.visible = kind in APF_KINDS
     controls.shield.visible = controls.endgame.visible = kind not in APF_KINDS
-    if action_space != viewer.env.action_space:
-        viewer.rebuild(viewer.env.arena, viewer.env.n, action_space)
+    if (settings["action_space"], settings["observation"]) != (viewer.env.action_space, viewer.env.observation):
+        viewer.rebuild(viewer.env.arena, viewer.env.n, settings)
     viewer.start_episode()
 
 

@@ -21,7 +21,7 @@ import numpy as np
 from dacoop.control.evaluate import EpisodeResult, wilson_interval
 from dacoop.sim.arena import Arena, Circle, shipped_arenas
 from dacoop.sim.env import EVADER, Snapshot
-from dacoop.sim.params import ETAS, LAMBDAS
+from dacoop.sim.params import ETAS, LAMBDAS, N_ACTIONS
 from dacoop.viewer.editor import NEW_BOX_M, SNAP_M, describe, extent, obstacle_label, obstacle_options
 from dacoop.viewer.settings import APF_KINDS, CONTROLLER_NAMES, SPEEDS, ViewerConfig
 from dacoop.viewer.teleop import HOTKEYS, Teleop, click_point
@@ -62,13 +62,17 @@ def _cell_color(fraction: float) -> str:
 
 
 def controller_q_values(controller, action_space: str) -> np.ndarray | None:
-    """The learned policy's last Q-values over the (eta, lambda) pairs; None for other controllers."""
-    if action_space != "dacoop":
+    """The learned policy's last Q-values over the (eta, lambda) pairs, each pair's best side's
+    for side actions; None for other controllers."""
+    if action_space not in ("dacoop", "dacoop-side"):
         return None  # a heading policy's 24 values are no (eta, lambda) grid
     q = getattr(controller, "last_q_values", None)
     if q is None:
         q = getattr(controller, "q_values", None)  # dacoop.control.policy.PolicyController's name for them
-    return None if q is None else np.array(q, dtype=float)
+    if q is None:
+        return None
+    q = np.array(q, dtype=float)
+    return q.reshape(len(q), -1, N_ACTIONS).max(axis=1)  # (sides SIDES[a // N_ACTIONS])
 
 
 def q_grid_html(q_values: np.ndarray | None, captured: np.ndarray | None = None) -> str:

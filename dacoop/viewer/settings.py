@@ -57,19 +57,21 @@ class ViewerConfig:
 
 
 def build_controller(kind: str, config: ViewerConfig, eta: float, lam: float):
-    """(controller, env action space) for a CONTROLLER_NAMES key; learned kinds may raise anything."""
+    """(controller, the environment's settings it needs: action_space and observation) for a
+    CONTROLLER_NAMES key; learned kinds may raise anything."""
     if kind in APF_KINDS:
-        return ControllerSpec(kind=kind, eta=eta, lam=lam).build(), "dacoop"
+        return ControllerSpec(kind=kind, eta=eta, lam=lam).build(), {"action_space": "dacoop", "observation": "paper"}
     if kind not in CONTROLLER_NAMES:
         raise ValueError(f"unknown controller {kind!r}; choose one of {', '.join(CONTROLLER_NAMES)}")
     spec = ControllerSpec(kind="policy", policy=config.policy if kind == "policy" else config.d3qn_policy,
                           shield=config.shield, endgame=config.endgame)
     controller, action_space = spec.build(), spec.action_space()
-    wanted = "dacoop" if kind == "policy" else "heading"
-    if action_space != wanted:
+    # DACOOP's kind plays the generalist too: its side actions are the same pairs, with a side.
+    wanted = ("dacoop", "dacoop-side") if kind == "policy" else ("heading",)
+    if action_space not in wanted:
         raise ValueError(f"checkpoint {spec.policy!r} acts in the {action_space!r} action space, "
-                         f"{CONTROLLER_NAMES[kind]} needs {wanted!r}")
-    return controller, action_space
+                         f"{CONTROLLER_NAMES[kind]} needs {' or '.join(map(repr, wanted))}")
+    return controller, {"action_space": action_space, "observation": spec.observation()}
 
 
 def learned_controllers(config: ViewerConfig) -> tuple[dict, dict[str, str]]:
