@@ -34,6 +34,17 @@ count = integer_at_least(1)
 """How many of something: episodes, workers, pursuers."""
 
 
+def team_sizes(text: str) -> tuple[int, ...]:
+    """Team sizes separated by commas (3,4,5,6), each at least 1."""
+    try:
+        sizes = tuple(int(part) for part in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"team sizes must be integers separated by commas, got {text!r}") from None
+    if min(sizes) < 1:
+        raise argparse.ArgumentTypeError(f"team sizes must be at least 1, got {text!r}")
+    return sizes
+
+
 def non_negative(text: str) -> float:
     """A finite float >= 0 (a gain, a length in metres)."""
     value = _number(text, float, "a number")

@@ -7,7 +7,7 @@ import difflib
 import signal
 import sys
 
-from dacoop.arguments import add_shared, count, integer_at_least, output_file, output_folder, seed
+from dacoop.arguments import add_shared, count, integer_at_least, output_file, output_folder, seed, team_sizes
 
 # (eta, lambda) when not given: the APF example, and for the modified APF the best
 # initial pair of the 24 (scripts/sweep_apf.py, 60 episodes a pair, seed 100: 16.7 %).
@@ -177,16 +177,6 @@ def _average(args: argparse.Namespace) -> int:
     return 0
 
 
-def _team_sizes(text: str) -> tuple[int, ...]:
-    try:
-        sizes = tuple(int(part) for part in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"team sizes must be integers separated by commas, got {text!r}") from None
-    if min(sizes) < 1:
-        raise argparse.ArgumentTypeError(f"team sizes must be at least 1, got {text!r}")
-    return sizes
-
-
 def _arena_names(text: str) -> tuple[str, ...]:
     names = tuple(part.strip() for part in text.split(","))
     if not all(names):
@@ -225,7 +215,7 @@ def _add_train_options(tr: argparse.ArgumentParser) -> None:
                     help="episodes between checkpoints (each evaluated greedily as training goes)")
     tr.add_argument("--eval-episodes", type=integer_at_least(0), default=100,
                     help="greedy evaluation episodes of each checkpoint (default 100; 0: none, and no best.pt)")
-    tr.add_argument("--teams", type=_team_sizes, metavar="N,N,...",
+    tr.add_argument("--teams", type=team_sizes, metavar="N,N,...",
                     help="train for several team sizes: the environments get these sizes in turn "
                          "(e.g. 3,4,5,6; checkpoints are evaluated with --pursuers)")
     tr.add_argument("--train-arenas", type=_arena_names, metavar="ARENA,ARENA,...",

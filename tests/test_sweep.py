@@ -40,12 +40,16 @@ def test_a_spec_with_an_unknown_option_or_value_fails_naming_it_before_anything_
     assert not out.exists()
 
 
-def test_the_generalist_seeds_spec_checks(capsys, monkeypatch):
-    monkeypatch.chdir(ROOT)  # its suite is named from the repository's root
-    assert main(["sweep", "sweeps/generalist-seeds.json", "--check"]) == 0
+WARM = "--recipe generalist --init default --epsilon-start 0.1 --lr 0.0001 --lr-end 1e-05 --episodes 600 --checkpoint-every 300"
+
+
+@pytest.mark.parametrize("name, options", [("generalist-seeds", "--recipe generalist"), ("generalist-warm-seeds", WARM)])
+def test_the_shipped_sweep_specs_check(capsys, monkeypatch, name, options):
+    monkeypatch.chdir(ROOT)  # their suite is named from the repository's root
+    assert main(["sweep", f"sweeps/{name}.json", "--check"]) == 0
     lines = capsys.readouterr().out.splitlines()
-    assert lines[0].startswith("sweeps/generalist-seeds.json: 3 trials into ")
-    assert [line.strip() for line in lines[1:]] == [f"{i}_seed-{i}: --recipe generalist --seed {i}" for i in range(3)]
+    assert lines[0].startswith(f"sweeps/{name}.json: 3 trials into ")
+    assert [line.strip() for line in lines[1:]] == [f"{i}_seed-{i}: {options} --seed {i}" for i in range(3)]
 
 
 def test_a_killed_sweep_resumes_and_ends_with_every_trial_its_run_folder_and_the_table(tmp_path):

@@ -95,17 +95,42 @@ def _pyplot():
     return plt
 
 
-def learning_curve(runs: dict[str, Path], apf_success: float | None, out: Path) -> None:
+def evaluated_in(config) -> str:
+    """Where a run's checkpoints are scored, in words (dacoop.learning.train.evaluate_policy)."""
+    if config.generated_arenas:
+        return f"the selection arenas, teams of {', '.join(map(str, sorted(set(config.team_sizes()))))} in turn"
+    return f"arena {config.arena}, {config.n_pursuers} pursuers"
+
+
+def learning_curve(runs: dict[str, Path], configs: dict, apf_success: float | None, out: Path) -> None:
+    """Each run's checkpoints' greedy success against training episodes and against wall time,
+    with the paper's curves where the runs are scored as the paper's were (arena (a), 3 pursuers)."""
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(9, 4))
+    fig, (by_episode, by_time) = plt.subplots(1, 2, figsize=(12, 4), gridspec_kw={"width_ratios": (3, 2)})
     for label, run in runs.items():
         rows = checkpoint_evals(run)
-        ax.plot([r["episode"] for r in rows], [100 * r["eval"]["success"] for r in rows], "o-", label=f"{label} (ours)")
-    for label, values in PAPER_CURVE.items():
-        ax.plot(PAPER_CURVE_EPISODES, values, "--", alpha=0.6, label=f"{label} (paper)")
-    if apf_success is not None:
-        ax.axhline(100 * apf_success, color="grey", linestyle=":", label="modified APF (ours)")
-    _save_over_episodes(fig, ax, "success rate (%)", "Arena (a), 3 pursuers: greedy success of each checkpoint", out)
+        success = [100 * r["eval"]["success"] for r in rows]
+        line, = by_episode.plot([r["episode"] for r in rows], success, "o-", label=f"{label} (ours)")
+        by_time.plot([r["wall_s"] / 3600 for r in rows], success, "o-", color=line.get_color())
+    places = sorted({evaluated_in(config) for config in configs.values()})
+    if places == ["arena training, 3 pursuers"]:
+        for label, values in PAPER_CURVE.items():
+            by_episode.plot(PAPER_CURVE_EPISODES, values, "--", alpha=0.6, label=f"{label} (paper)")
+        if apf_success is not None:
+            by_episode.axhline(100 * apf_success, color="grey", linestyle=":", label="modified APF (ours)")
+    by_time.set_xlabel("wall time (h, on the machine that trained it)")
+    by_time.set_ylim(0, 100)
+    by_time.grid(alpha=0.3)
+    by_episode.set_xlabel("training episodes")
+    by_episode.set_ylabel("success rate (%)")
+    by_episode.set_ylim(0, 100)
+    by_episode.grid(alpha=0.3)
+    by_time.legend(*by_episode.get_legend_handles_labels(), fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0))
+    title = "; ".join(places) if len(places) < 3 else "each run where it is scored"
+    fig.suptitle(f"Greedy success of each checkpoint: {title}", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
 
 
 def _save_over_episodes(fig, ax, ylabel: str, title: str, out: Path) -> None:
@@ -254,7 +279,7 @@ def report(args: argparse.Namespace) -> int:
     evals = load_evals(Path(args.evals))
 
     apf = evals.get(("modified", "training", 3))
-    learning_curve(runs, apf["success"]["rate"] if apf else None, out / "learning-curve.png")
+    learning_curve(runs, configs, apf["success"]["rate"] if apf else None, out / "learning-curve.png")
     labels = {"policy": "DACOOP", "shield_policy": f"DACOOP{SHIELDED}", "endgame_policy": f"DACOOP{PLANNED}",
               "d3qn": "D3QN", "shield_d3qn": f"D3QN{SHIELDED}", "endgame_d3qn": f"D3QN{PLANNED}",
               "modified": "modified APF"}

@@ -391,7 +391,7 @@ def figure(summary: dict, out: Path) -> None:
     ax.set_ylim(0, 100)
     ax.grid(axis="y", alpha=0.3)
     ax.legend(fontsize=8)
-    ax.set_title(f"{Path(summary['spec']).name}: success of each grid point over its seeds", fontsize=10)
+    ax.set_title(f"{Path(summary['spec']).name}:\nsuccess of each grid point over its seeds", fontsize=10)
     fig.tight_layout()
     fig.savefig(out, dpi=120)
     plt.close(fig)
@@ -404,7 +404,9 @@ def write_outputs(sweep: Sweep, summary: dict) -> None:
     figure(summary, folder / "sweep.png")
     e = sweep.spec.evaluation
     if e.suite:
-        how = f"over the cases of suite {e.suite} ({e.episodes or 'its'} episodes each, seed {e.seed or 'its'})"
+        episodes = "the suite's number of episodes" if e.episodes is None else f"{e.episodes} episodes"
+        seed = "the suite's seed" if e.seed is None else f"seed {e.seed}"
+        how = f"over the cases of suite {e.suite} ({episodes} per case, {seed})"
     else:
         team = f", {e.pursuers} pursuers" if e.pursuers else ""
         how = f"in arena {e.arena}{team} ({e.episodes or 1000} episodes, seed {e.seed or 0})"
