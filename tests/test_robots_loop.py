@@ -23,8 +23,10 @@ from dacoop.robots.backend import (
     SafetyLimits,
     hold_reason,
     inside_safe_area,
+    turn_aware_speed,
 )
 from dacoop.robots.camera import CameraError, Frame, FrameSource
+from dacoop.robots.clock import VirtualClock
 from dacoop.robots.lab import load_lab
 from dacoop.robots.loop import TELEOP_HOLD_S, VIEWER_LOST_S, Session, choose_controller, interrupts_stop, layers_for
 from dacoop.robots.synthetic import Scene, SyntheticCamera, render_frame
@@ -38,18 +40,17 @@ LATENCY_S = 0.03
 ROBOTS = [RobotTag(1, 10), RobotTag(2, 11), RobotTag(3, 12)]
 
 
-class Clock:
-    def __init__(self):
-        self.now = 100.0
-        self.world = None
+class Clock(VirtualClock):
+    """The virtual clock; each wait moves the stand-in world on."""
 
-    def __call__(self) -> float:
-        return self.now
+    def __init__(self):
+        super().__init__(100.0)
+        self.world = None
 
     def sleep(self, dt: float) -> None:
         if self.world is not None:
             self.world.advance(dt)
-        self.now += dt
+        super().sleep(dt)
 
 
 class World:
@@ -74,23 +75,23 @@ class World:
 
     # the link
     def send_heading(self, robot_id, heading_rad, speed_mps):
-        self.sent.append((self.clock.now, "heading", robot_id, heading_rad, speed_mps))
+        self.sent.append((self.clock.now(), "heading", robot_id, heading_rad, speed_mps))
         self.velocity[robot_id] = speed_mps * np.array([math.cos(heading_rad), math.sin(heading_rad)])
         return True
 
     def stop(self, robot_id):
-        self.sent.append((self.clock.now, "stop", robot_id, 0.0, 0.0))
+        self.sent.append((self.clock.now(), "stop", robot_id, 0.0, 0.0))
         self.velocity[robot_id] = np.zeros(2)
         return True
 
     def estop(self, robot_id=None):
-        self.sent.append((self.clock.now, "estop", robot_id, 0.0, 0.0))
+        self.sent.append((self.clock.now(), "estop", robot_id, 0.0, 0.0))
         for rid in self.pose if robot_id is None else [robot_id]:
             self.velocity[rid] = np.zeros(2)
         return True
 
     def clear_estop(self, robot_id):
-        self.sent.append((self.clock.now, "clear", robot_id, 0.0, 0.0))
+        self.sent.append((self.clock.now(), "clear", robot_id, 0.0, 0.0))
         return True
 
     def close(self):
@@ -98,7 +99,7 @@ class World:
 
     # the feed
     def take(self):
-        t = self.clock.now - LATENCY_S
+        t = self.clock.now() - LATENCY_S
         return [PoseEstimate(rid, *(p - self.velocity[rid] * LATENCY_S), 0.0, t, 1.0, "exact")
                 for rid, p in self.pose.items() if rid not in self.hidden]
 
@@ -117,7 +118,7 @@ def make_backend(positions=START, robots=ROBOTS, simulated_evader=True, limits=S
     clock = Clock()
     world = World(clock, positions)
     backend = RobotBackend(load_arena("training"), robots, world, [world], simulated_evader=simulated_evader,
-                           limits=limits, clock=clock, sleep=clock.sleep)
+                           limits=limits, clock=clock)
     return backend, world, clock
 
 
@@ -148,6 +149,27 @@ def test_hold_reason_order_and_safe_area():
 # --- the backend as the environment's physics ----------------------------------------------------
 
 
+def test_turn_aware_speed_is_the_share_along_the_new_heading():
+    assert turn_aware_speed(0.3, 0.0, 0.0) == 0.3
+    assert turn_aware_speed(0.3, math.pi / 3, 0.0) == pytest.approx(0.15)  # cos 60 degrees = 1/2
+    assert turn_aware_speed(0.3, -3.0, 3.0) == pytest.approx(0.3 * math.cos(2 * math.pi - 6.0))  # across +-pi
+    assert turn_aware_speed(0.3, math.pi, 0.0) == 0.0  # facing away: it turns in place
+
+
+def test_a_turn_aware_backend_slows_a_robot_by_its_tracked_heading():
+    backend, world, _ = make_backend()
+    backend.turn_aware = True
+    backend.reset(np.array(list(START.values())), np.array([1.8, 4.5]))
+    world.sent.clear()
+    # The stand-in world's tags all face +x: 0.3 m/s at 45 degrees becomes 0.3 cos 45 degrees,
+    # straight on stays 0.3, and a robot told to go west still gets its heading, to turn in place.
+    diagonal = 0.3 / math.sqrt(2)
+    backend.step(np.array([[diagonal, diagonal], [0.3, 0.0], [-0.3, 0.0], [0.0, 0.4]]), DT)
+    sent = [(kind, rid, round(h, 6), round(v, 6)) for _, kind, rid, h, v in world.sent]
+    assert sent == [("heading", 1, round(math.pi / 4, 6), round(0.3 / math.sqrt(2), 6)), ("heading", 2, 0.0, 0.3),
+                    ("heading", 3, round(math.pi, 6), 0.0)]
+
+
 def test_velocities_become_heading_commands_capped_and_stops():
     backend, world, clock = make_backend()
     backend.reset(np.array(list(START.values())), np.array([1.8, 4.5]))
@@ -157,16 +179,16 @@ def test_velocities_become_heading_commands_capped_and_stops():
     assert sent == [("heading", 1, 0.0, 0.3), ("stop", 2, 0.0, 0.0), ("heading", 3, round(math.pi / 2, 6), 0.4)]
     # One tick later: the robots moved as commanded, the positions are the tracks at that time,
     # and the simulated evader moved 0.4 m/s * dt.
-    assert clock.now == pytest.approx(100.0 + DT)
+    assert clock.now() == pytest.approx(100.0 + DT)
     np.testing.assert_allclose(world.pose[1], [1.0 + 0.3 * DT, 0.5])
-    tracked = backend.tracker.poses_at(clock.now)
+    tracked = backend.tracker.poses_at(clock.now())
     np.testing.assert_allclose(backend.positions[:3], [tracked[rid][:2] for rid in (1, 2, 3)], atol=1e-12)
     assert 1.0 < backend.positions[0, 0] < 1.0 + 0.3 * DT
     np.testing.assert_allclose(backend.positions[3], [1.8, 4.5 + 0.4 * DT], atol=1e-9)
 
 
 def test_env_runs_on_the_backend_with_the_same_decisions_as_the_simulator():
-    backend, world, clock = make_backend()
+    backend, world, _clock = make_backend()
     env = PursuitEnv("training", 3, world=WorldParams(dt_s=DT), backend=backend)
     sim = PursuitEnv("training", 3, world=WorldParams(dt_s=DT))
     options = {"pursuers": np.array(list(START.values())), "evader": np.array([1.8, 4.5])}
@@ -187,12 +209,12 @@ def test_env_runs_on_the_backend_with_the_same_decisions_as_the_simulator():
 
 def test_contacts_from_tracked_distances():
     # Pursuer 1 touches the bottom wall (centre 0.1 m from it); 2 and 3 are 0.2 m apart, centre to centre.
-    backend, world, _ = make_backend({1: (1.0, 0.1), 2: (1.5, 2.0), 3: (1.7, 2.0)})
+    backend, _, _ = make_backend({1: (1.0, 0.1), 2: (1.5, 2.0), 3: (1.7, 2.0)})
     backend.reset(np.array([[1.0, 0.1], [1.5, 2.0], [1.7, 2.0]]), np.array([1.8, 4.5]))
     contacts = backend.step(np.zeros((4, 2)), DT)
     assert contacts.obstacle.tolist() == [True, False, False]
     assert contacts.teammate.tolist() == [False, True, True]
-    backend, world, _ = make_backend({1: (1.0, 0.101), 2: (1.5, 2.0), 3: (1.701, 2.0)})
+    backend, _, _ = make_backend({1: (1.0, 0.101), 2: (1.5, 2.0), 3: (1.701, 2.0)})
     backend.reset(np.array([[1.0, 0.101], [1.5, 2.0], [1.701, 2.0]]), np.array([1.8, 4.5]))
     contacts = backend.step(np.zeros((4, 2)), DT)
     assert not contacts.obstacle.any() and not contacts.teammate.any()
@@ -211,19 +233,19 @@ def test_a_robot_told_to_stop_is_taken_to_be_where_it_stopped_not_carried_on_by_
     world.hidden = {1}
     backend.step(np.zeros((4, 2)), DT)
     track = backend.tracker.tracks[1]
-    assert track.pose_at(clock.now)[1] - world.pose[1][1] == pytest.approx(0.3 * DT, abs=1e-3)
+    assert track.pose_at(clock.now())[1] - world.pose[1][1] == pytest.approx(0.3 * DT, abs=1e-3)
     np.testing.assert_allclose(backend.positions[0], world.pose[1], atol=1e-3)
     # Seen again, standing: where the frame shows it, although the track's velocity lags.
     world.hidden = set()
     backend.step(np.zeros((4, 2)), DT)
     track = backend.tracker.tracks[1]
-    assert track.pose_at(clock.now)[1] - world.pose[1][1] > 0.005
+    assert track.pose_at(clock.now())[1] - world.pose[1][1] > 0.005
     np.testing.assert_allclose(backend.positions[0], world.pose[1], atol=1e-9)
 
     # Moving again: the track is extrapolated to decision time as before.
     for _ in range(3):
         backend.step(up, DT)
-    np.testing.assert_allclose(backend.positions[0], backend.tracker.poses_at(clock.now)[1][:2], atol=1e-12)
+    np.testing.assert_allclose(backend.positions[0], backend.tracker.poses_at(clock.now())[1][:2], atol=1e-12)
     # The e-stop, from an operator's thread between ticks, counts from when it was pressed.
     pressed_at = world.pose[1].copy()
     backend.estop()
@@ -258,7 +280,7 @@ def test_real_evader_gets_the_evader_policy_velocity():
 
 
 def test_start_waits_for_every_robot_and_names_the_missing():
-    backend, world, clock = make_backend()
+    backend, world, _clock = make_backend()
     world.hidden = {2}
     with pytest.raises(RuntimeError, match=r"not ready within 1 s: robots \[2\] not seen \(cameras: none\)"):
         backend.start_positions(timeout_s=1.0)
@@ -275,7 +297,7 @@ def test_lost_tag_stops_the_robot_within_the_limit_plus_one_tick_and_resumes():
     def on_tick(s):
         if s.backend.ticks == 15:
             world.hidden = {2}
-            hidden_at.append(clock.now)
+            hidden_at.append(clock.now())
         if s.backend.ticks == 45:
             world.hidden = set()
         if s.backend.ticks == 60:
@@ -309,7 +331,7 @@ def test_leaving_the_safe_area_stops_and_holds_until_released_teleop_may_drive_b
     assert world.pose[1][0] > 0.05 - 0.3 * 2 * DT  # it went at most two ticks past the line
     east = west * -1
     backend.step(east, DT)  # the controller wants it back in: still held
-    assert world.commands(1, since=clock.now - 1e-9 - DT)[-1][1] == "stop"
+    assert world.commands(1, since=clock.now() - 1e-9 - DT)[-1][1] == "stop"
     assert {s.robot_id: s.hold for s in backend.statuses()}[1] == OUTSIDE
     backend.manual = frozenset({0})  # teleop drives it back
     backend.step(east, DT)
@@ -320,7 +342,7 @@ def test_leaving_the_safe_area_stops_and_holds_until_released_teleop_may_drive_b
     assert world.pose[1][0] > 0.05 and world.commands(1)[-1][1] == "stop"  # back inside, still latched
     backend.release()
     backend.step(east, DT)
-    assert world.commands(1)[-1][1] == "heading" and first_stop < clock.now
+    assert world.commands(1)[-1][1] == "heading" and first_stop < clock.now()
 
 
 def test_exception_in_the_loop_stops_every_robot():
@@ -330,7 +352,7 @@ def test_exception_in_the_loop_stops_every_robot():
                 raise ZeroDivisionError("controller bug")
             return super().step(env, obs, overrides)
 
-    session, world, clock = make_session(Failing(0.15, 0.5))
+    session, world, _clock = make_session(Failing(0.15, 0.5))
     with pytest.raises(ZeroDivisionError):
         session.run()
     assert session.result.outcome == "error" and "controller bug" in session.result.error
@@ -341,7 +363,7 @@ def test_exception_in_the_loop_stops_every_robot():
 
 
 def test_camera_thread_failure_reaches_the_loop_and_stops_every_robot():
-    session, world, clock = make_session(on_tick=lambda s: s.backend.ticks == 4 and setattr(
+    session, world, _clock = make_session(on_tick=lambda s: s.backend.ticks == 4 and setattr(
         world, "feed_error", ValueError("detector crashed")))
     with pytest.raises(RuntimeError, match="detector crashed"):
         session.run()
@@ -355,7 +377,7 @@ def test_estop_is_immediate_latched_and_released():
     def on_tick(s):
         if s.backend.ticks == 5:
             s.estop()
-            events["estop"] = clock.now
+            events["estop"] = clock.now()
             assert world.sent[-1][1:3] == ("estop", None)  # sent at once, not at the next tick
         if s.backend.ticks == 15:
             s.release()
@@ -374,7 +396,7 @@ def test_estop_is_immediate_latched_and_released():
 
 
 def test_teleop_drives_then_stands_still_then_releases():
-    session, world, clock = make_session()
+    session, world, _clock = make_session()
 
     def on_tick(s):
         k = s.backend.ticks
@@ -397,7 +419,7 @@ def test_teleop_drives_then_stands_still_then_releases():
 
 
 def test_sigint_stops_the_run_and_every_robot():
-    session, world, clock = make_session()
+    session, world, _clock = make_session()
     session.on_tick = lambda s: s.backend.ticks == 10 and os.kill(os.getpid(), signal.SIGINT)
     with interrupts_stop(session):
         result = session.run()
@@ -421,7 +443,7 @@ def test_lost_viewer_stops_the_run():
             if self.frames == 3:
                 raise ConnectionResetError("browser gone")
 
-    session, world, clock = make_session(view=View())
+    session, world, _clock = make_session(view=View())
     result = session.run()
     assert result.outcome == "viewer lost" and result.ticks == 3
     assert all(world.commands(rid)[-1][1] == "stop" for rid in START)
@@ -435,7 +457,7 @@ def test_a_viewer_whose_browsers_left_stops_the_run():
             return False
 
     view = View()
-    session, world, clock = make_session(view=view)
+    session, world, _clock = make_session(view=view)
     session.on_tick = lambda s: s.backend.ticks == 5 and setattr(view, "client_count", 0)
     result = session.run()
     assert result.outcome == "viewer lost"
@@ -444,8 +466,8 @@ def test_a_viewer_whose_browsers_left_stops_the_run():
 
 
 def test_loop_keeps_its_rate_through_a_slow_tick():
-    session, world, clock = make_session(max_duration_s=2.0)
-    session.on_tick = lambda s: s.backend.ticks == 5 and setattr(clock, "now", clock.now + 1.5 * DT)
+    session, _world, clock = make_session(max_duration_s=2.0)
+    session.on_tick = lambda s: s.backend.ticks == 5 and clock.sleep(1.5 * DT)  # a stalled tick
     result = session.run()
     assert result.late_ticks >= 1
     assert result.rate_hz == pytest.approx(15.0, abs=0.5)
@@ -475,9 +497,9 @@ def test_controller_falls_back_to_apf_with_a_note(monkeypatch, capsys):
         return FixedApf(self.eta, self.lam)
 
     monkeypatch.setattr(ControllerSpec, "build", missing)
-    controller, action_space = choose_controller(None, LAYERS)
+    controller, settings = choose_controller(None, LAYERS)
     assert isinstance(controller, FixedApf) and (controller.eta, controller.lam) == (0.15, 0.5)
-    assert action_space == "dacoop" and "using APF (eta 0.15, lambda 0.5)" in capsys.readouterr().out
+    assert settings == {"action_space": "dacoop", "observation": "paper"} and "using APF (eta 0.15, lambda 0.5)" in capsys.readouterr().out
     controller, _ = choose_controller(ControllerSpec("apf", 0.3, 1.0), LAYERS)
     assert (controller.eta, controller.lam) == (0.3, 1.0)
 

@@ -109,7 +109,7 @@ def test_every_injected_fault_is_handled():
         APF, max_duration_s=12.0, out=quiet())
     assert report["outcome"] == "stopped" and report["error"] is None, format_report(report)
     assert report["loop_rate_hz"] == pytest.approx(15.0, abs=0.5)
-    lost, dropped, camera, noise = report["faults"]
+    lost, dropped, camera, _noise = report["faults"]
     assert all(f["injected"] and f["handled"] for f in report["faults"]), format_report(report)
     # The covered tag: stopped within 0.5 s + a tick (+ a tick to observe it), moving again once seen.
     assert 0.4 <= lost["robots_stopped_after_s"] <= 0.5 + 2 * TICK_S + 0.02

@@ -3,7 +3,8 @@
 The environment drives its backend with `step(velocities, dt_s)` and reads `positions`,
 as it does with the pymunk `dacoop.sim.physics.Physics`; this backend turns each robot's
 velocity into a heading reference and a speed on the serial link, waits for the next tick
-of the real-time clock, and returns the robots' tracked positions. So the environment,
+of its clock (the real-time one, or `dacoop.robots.clock.VirtualClock`), and returns the
+robots' tracked positions. So the environment,
 observations, controllers and capture rules are the ones of the simulation (style.md,
 point 9). Geometry queries (`nearest_obstacles`) go to a pymunk Physics of the same arena,
 which also moves a simulated evader when the lab has no evader robot. Contacts come from
@@ -34,6 +35,7 @@ from typing import Callable, Iterable, Mapping, Protocol, Sequence
 import numpy as np
 
 from dacoop.robots.camera import CameraError, FrameSource
+from dacoop.robots.clock import REAL_CLOCK, Clock
 from dacoop.robots.tags import TagDetector
 from dacoop.robots.tracking import (
     CameraModel,
@@ -75,6 +77,17 @@ def inside_safe_area(points: np.ndarray, size_m: tuple[float, float], margin_m: 
     width, height = size_m
     x, y = points[:, 0], points[:, 1]
     return (x >= margin_m) & (x <= width - margin_m) & (y >= margin_m) & (y <= height - margin_m)
+
+
+def turn_aware_speed(speed_mps: float, heading_rad: float, facing_rad: float) -> float:
+    """The speed to command a robot facing facing_rad that is to head heading_rad: the share of
+    speed_mps along the new heading, none while it still faces more than 90 degrees away.
+
+    The simulator's robots face a new heading at once; a robot's heading PID turns at a bounded
+    rate and drives on along its old heading meanwhile, off the way the controller (and the
+    shield's look-ahead) took. With this speed it turns (nearly) in place first.
+    """
+    return speed_mps * max(0.0, math.cos(heading_rad - facing_rad))
 
 
 def hold_reason(estopped: bool, unseen_s: float, left_area: bool, manual: bool, limits: SafetyLimits) -> str | None:
@@ -249,15 +262,15 @@ class RobotBackend:
 
     robots: the real robots' tags in agent order, pursuers first, then the evader robot if
     the evader is real (simulated_evader=False). Their RobotTag.robot_id is the protocol id.
-    clock and sleep are the real-time clock (time.monotonic, time.sleep); tests pass a
-    simulated pair. observer(now, estimates) is called after every fusion.
+    clock is the real-time clock (REAL_CLOCK); tests and `dacoop.robots.virtual` pass a
+    VirtualClock. observer(now, estimates) is called after every fusion. turn_aware: command
+    turn_aware_speed from each robot's tracked heading, not the velocity's speed.
     """
 
     def __init__(self, arena: Arena, robots: Sequence[RobotTag], link: RobotCommands, feeds: Sequence[EstimateSource],
                  *, simulated_evader: bool = True, limits: SafetyLimits = SafetyLimits(),
-                 robot_radius_m: float = 0.1, clock: Callable[[], float] = time.monotonic,
-                 sleep: Callable[[float], None] = time.sleep,
-                 observer: Callable[[float, list[PoseEstimate]], None] | None = None):
+                 robot_radius_m: float = 0.1, clock: Clock = REAL_CLOCK,
+                 observer: Callable[[float, list[PoseEstimate]], None] | None = None, turn_aware: bool = False):
         self.robots = tuple(robots)
         self.n_pursuers = len(self.robots) - (0 if simulated_evader else 1)
         if self.n_pursuers < 1:
@@ -265,7 +278,7 @@ class RobotBackend:
         self.simulated_evader = simulated_evader
         self.arena, self.link, self.feeds, self.limits = arena, link, tuple(feeds), limits
         self.radius = robot_radius_m
-        self.clock, self.sleep, self.observer = clock, sleep, observer
+        self.clock, self.observer, self.turn_aware = clock, observer, turn_aware
         self.geometry = Physics(arena, self.n_pursuers, robot_radius_m)
         self.tracker = Tracker(self.robots, lost_after_s=limits.tag_lost_s)
         self.positions = np.zeros((self.n_pursuers + 1, 2))
@@ -321,16 +334,16 @@ class RobotBackend:
         dt_s, then fuse the camera estimates and move a simulated evader."""
         velocities = np.asarray(velocities, dtype=float)
         if self._deadline is None:
-            self._deadline = self.clock()
+            self._deadline = self.clock.now()
         self._command(velocities)
         self._deadline += dt_s
-        wait = self._deadline - self.clock()
+        wait = self._deadline - self.clock.now()
         if wait > 0.0:
-            self.sleep(wait)
+            self.clock.sleep(wait)
         else:
             self.late_ticks += 1
             if wait < -MAX_CATCH_UP_TICKS * dt_s:
-                self._deadline = self.clock()
+                self._deadline = self.clock.now()
         self.ticks += 1
         evader_velocity = velocities[self.n_pursuers] if self.simulated_evader else np.zeros(2)
         self._sense(evader_velocity, 3.0 * dt_s)
@@ -346,10 +359,10 @@ class RobotBackend:
         """Wait until every real robot is tracked and every port open; the robots' positions
         (agent order), or None if cancel() turned true meanwhile. RuntimeError naming the
         unseen robots and closed ports after timeout_s."""
-        deadline = self.clock() + timeout_s
+        deadline = self.clock.now() + timeout_s
         while not cancel():
             self._sense(np.zeros(2), 0.0)
-            now = self.clock()
+            now = self.clock.now()
             missing = [r.robot_id for r in self.robots if not self._unseen_s(r.robot_id, now) <= self.limits.tag_lost_s]
             states = self.link.states() if hasattr(self.link, "states") else {}
             closed = sorted(port for port, state in states.items() if state.value != "connected")
@@ -360,7 +373,7 @@ class RobotBackend:
                 problems = ([f"robots {missing} not seen (cameras: {cameras or 'none'})"] if missing else []) + (
                     [f"ports {closed} not open"] if closed else [])
                 raise RuntimeError(f"not ready within {timeout_s:g} s: {'; '.join(problems)}")
-            self.sleep(poll_s)
+            self.clock.sleep(poll_s)
         return None
 
     def start_options(self, evader_start: Sequence[float] | None = None, timeout_s: float = 10.0,
@@ -381,7 +394,7 @@ class RobotBackend:
         """Latch the e-stop and send EStop to every robot now (any thread)."""
         with self._lock:
             self._estopped = True
-            now = self.clock()
+            now = self.clock.now()
             for robot in self.robots:
                 self._stopped_s.setdefault(robot.robot_id, now)
         self.link.estop()
@@ -401,7 +414,7 @@ class RobotBackend:
             return self._estopped
 
     def statuses(self) -> list[RobotStatus]:
-        now = self.clock()
+        now = self.clock.now()
         agents = list(range(self.n_pursuers)) + ([] if self.simulated_evader else ["evader"])
         return [RobotStatus(agent, r.robot_id, self._unseen_s(r.robot_id, now), self._holds[r.robot_id])
                 for agent, r in zip(agents, self.robots)]
@@ -429,7 +442,7 @@ class RobotBackend:
     def _command(self, velocities: np.ndarray) -> None:
         for feed in self.feeds:
             feed.check()
-        now = self.clock()
+        now = self.clock.now()
         with self._lock:
             estopped, left = self._estopped, set(self._left_area)
         agents = list(range(self.n_pursuers)) + ([] if self.simulated_evader else [self.n_pursuers])
@@ -446,13 +459,16 @@ class RobotBackend:
             elif still:
                 self.link.stop(rid)
             else:
-                self.link.send_heading(rid, math.atan2(vy, vx), speed)
+                heading = math.atan2(vy, vx)
+                if self.turn_aware:  # held robots are not, so seen ones: tracked
+                    speed = turn_aware_speed(speed, heading, self.tracked_pose(self.tracker.tracks[rid], now)[2])
+                self.link.send_heading(rid, heading, speed)
             with self._lock:
                 if still:
                     self._stopped_s.setdefault(rid, now)
                 else:
                     self._stopped_s.pop(rid, None)
-        sent_s = self.clock()
+        sent_s = self.clock.now()
         if self._fresh_capture_s is not None:
             self.latencies_s.append(sent_s - self._fresh_capture_s)
         if self._last_command_s is not None:
@@ -460,7 +476,7 @@ class RobotBackend:
         self._last_command_s = sent_s
 
     def _sense(self, evader_velocity: np.ndarray, max_elapsed_s: float) -> None:
-        now = self.clock()
+        now = self.clock.now()
         estimates = [e for feed in self.feeds for e in feed.take()]
         self._fresh_capture_s = max((e.capture_time_s for e in estimates), default=None)
         tracks = self.tracker.update(estimates, now)

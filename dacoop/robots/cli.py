@@ -6,6 +6,7 @@ runs them without the top-level CLI.
 
     dacoop robots --lab labs/my-lab.json [--controller apf] [--view 8080] [--json run.json]
     dacoop robots --simulate [--lab FILE] [--fault lost-tag:3:1] [--duration 20] [--json FILE]
+    dacoop robots --simulate --episodes 200 [--seed S] [--json FILE]
     dacoop tags --lab labs/my-lab.json --out tags.pdf
     dacoop calibrate --lab labs/my-lab.json --camera left shots/*.png
 """
@@ -13,6 +14,7 @@ runs them without the top-level CLI.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -44,11 +46,15 @@ def add_robots_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--lab", help="lab file or shipped lab name (with --simulate: default simulated-lab)")
     p.add_argument("--simulate", action="store_true",
                    help="fake robots on pseudo-terminals and synthetic cameras instead of hardware")
-    add_controller_arguments(p, None, "default: the shipped DACOOP policy, APF where none ships")
+    add_controller_arguments(p, None, "default: the shipped DACOOP policy through the shield (what the sim-to-real "
+                                      "report recommends), APF where none ships")
     add_shared(p, "--seed", help_seed="it seeds the evader's zigzag and simulated starts")
     p.add_argument("--duration", type=arguments.positive, default=None, metavar="S", help="stop after S seconds")
     p.add_argument("--view", type=_address, default=None, metavar="[HOST:]PORT", help="serve the live viewer")
     add_shared(p, "--json")
+    add_shared(p, "--episodes", "--quiet", episodes=None,
+               help_episodes="with --simulate: play them on a virtual clock, as fast as the machine goes, "
+                             "and report the rates (episode k starts as `dacoop eval`'s episode k)")
     p.add_argument("--fault", action="append", default=[], metavar="KIND[:START[:DURATION[:TARGET]]]",
                    help="with --simulate: inject noise, drop-port, camera-stop or lost-tag (repeatable)")
     p.set_defaults(run=run_robots)
@@ -88,7 +94,7 @@ def add_calibrate_parser(subparsers) -> argparse.ArgumentParser:
 
 def _controller_spec(args):
     if args.controller is None and not (args.shield or args.endgame):
-        return None  # the loop's default: the shipped policy, APF where none ships
+        return None  # the loop's default: RECOMMENDED, APF where no policy ships
     return spec_from_args(args, args.controller or "policy")
 
 
@@ -115,6 +121,13 @@ def run_robots(args) -> int:
 
     if args.fault and not args.simulate:
         raise ValueError("--fault needs --simulate")
+    if args.episodes is not None:
+        if not args.simulate:
+            raise ValueError("--episodes needs --simulate")
+        if args.fault or args.view or args.duration:
+            raise ValueError("--episodes plays whole episodes on a virtual clock: without --fault, --view and "
+                             "--duration (those are for the real-time run)")
+        return _episodes(args, load_lab(args.lab or "simulated-lab"))
     if not args.simulate and not args.lab:
         raise ValueError("give --lab FILE (or --simulate)")
     lab = load_lab(args.lab or "simulated-lab")
@@ -155,16 +168,33 @@ def _exit_code(outcome: str) -> int:
 
 def _simulate(args, lab, view) -> int:
     from dacoop.robots.simulate import Fault, Simulation, format_report
+    from dacoop.robots.virtual import standing
 
     faults = [Fault.parse(text) for text in args.fault]
     report = Simulation(lab, faults, seed=args.seed).run(_controller_spec(args), view, args.duration)
     print(format_report(report))
+    print(standing(report) or "(no sim-to-real report for this controller and lab: python scripts/sim_to_real.py)")
     if args.json:
         _write_json(args.json, report)
     code = _exit_code(report["outcome"])
     if code == 0 and not (report["all_stopped_at_end"] and all(f["handled"] for f in report["faults"])):
         code = 1
     return code
+
+
+def _episodes(args, lab) -> int:
+    from dacoop.control.evaluate import EvaluationInterrupted
+    from dacoop.robots.loop import INTERRUPTED
+    from dacoop.robots.virtual import play_episodes
+
+    try:
+        result = play_episodes(lab, _controller_spec(args), args.episodes, args.seed, progress=not args.quiet)
+    except EvaluationInterrupted as stop:  # Ctrl-C: report the episodes played, marked as such
+        result = stop.result
+    print(result.format())
+    if args.json:
+        _write_json(args.json, result.summary() | {"per_episode": [dataclasses.asdict(e) for e in result.episodes]})
+    return _exit_code(INTERRUPTED if result.interrupted else "stopped")
 
 
 # --- dacoop tags -------------------------------------------------------------------------------

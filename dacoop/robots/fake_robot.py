@@ -57,6 +57,11 @@ from dacoop.robots.protocol import (
 from dacoop.sim.geometry import wrap_angle
 
 
+def _wrap(angle_rad: float) -> float:
+    """wrap_angle of one float without numpy's cost a call: a robot wraps twice every 5 ms substep."""
+    return (angle_rad + math.pi) % math.tau - math.pi
+
+
 @dataclass(frozen=True)
 class Pose:
     """Planar pose in the world frame; theta counter-clockwise from +x, in [-pi, pi)."""
@@ -215,14 +220,14 @@ class FakeRobot:
         self.pose = Pose(
             self.pose.x_m + self.speed_mps * math.cos(mid) * h,
             self.pose.y_m + self.speed_mps * math.sin(mid) * h,
-            float(wrap_angle(theta + self.turn_rate_radps * h)),
+            _wrap(theta + self.turn_rate_radps * h),
         )
         self.time_s += h
 
     def _control(self, h: float) -> None:
         """Heading PID -> turn rate, then the wheel speed cap: turning has priority over speed."""
         p = self.params
-        error = float(wrap_angle(self.target_heading_rad - self.pose.theta_rad))
+        error = _wrap(self.target_heading_rad - self.pose.theta_rad)
         max_turn = min(p.max_turn_rate_radps, 2.0 * p.max_wheel_speed_mps / p.wheel_base_m)
         limit = p.integral_limit_rad_s
         integral = min(max(self._integral + error * h, -limit), limit)

@@ -2,10 +2,12 @@
 
 `open_session(lab)` builds everything a lab file describes: a `CameraFeed` per camera, the
 serial `LinkGroup`, a `RobotBackend`, a `PursuitEnv` on that backend (its step is the
-lab's tick, 1 / loop_hz) and the controller (the shipped DACOOP policy by default, APF
-where none ships). `Session.run()` plays one episode in real time: each tick the
-controller decides from the tracked positions, the backend sends the headings and waits
-for the next tick, the viewer (optional) gets a snapshot.
+lab's tick, 1 / loop_hz) and the controller (RECOMMENDED by default, the shipped policy
+through the shield; APF where none ships). `Session.run()` plays one episode in real time:
+each tick the controller decides from the tracked positions, the backend sends the headings
+and waits for the next tick, the viewer (optional) gets a snapshot. `build_session` puts the
+same backend, environment and Session on other feeds, links and clocks
+(`dacoop.robots.virtual`: many episodes on a virtual clock).
 
 Safety beyond the per-command rules of `dacoop.robots.backend`: whatever ends the run
 (the episode's end, `request_stop()`, Ctrl-C, an exception anywhere in the loop, a viewer
@@ -43,8 +45,17 @@ import numpy as np
 from dacoop.control.controllers import ControllerSpec
 from dacoop.control.endgame import EndgameParams
 from dacoop.control.shield import ShieldParams
-from dacoop.robots.backend import CameraFeed, RobotBackend, SafetyLimits, link_counters, link_ports
+from dacoop.robots.backend import (
+    CameraFeed,
+    EstimateSource,
+    RobotBackend,
+    RobotCommands,
+    SafetyLimits,
+    link_counters,
+    link_ports,
+)
 from dacoop.robots.camera import Frame, FrameSource, open_device, open_source, open_stream
+from dacoop.robots.clock import REAL_CLOCK, Clock
 from dacoop.robots.lab import SYNTHETIC, Lab
 from dacoop.sim.env import EVADER, PursuitEnv
 from dacoop.sim.params import WorldParams
@@ -53,6 +64,8 @@ TELEOP_HOLD_S = 0.5
 VIEWER_LOST_S = 1.0
 """With a viewer whose browsers were all gone this long, the run stops (no e-stop button left)."""
 FALLBACK_APF = ControllerSpec("apf", eta=0.15, lam=0.5)
+RECOMMENDED = ControllerSpec("policy", policy="default", shield=True)
+"""The default controller: what the sim-to-real report recommends (docs/robots.md)."""
 PLANNER_TICK_SHARE = 0.2
 """Share of a tick the endgame planner may spend (the rest: tracking, policy, shield, link)."""
 INTERRUPTED = "interrupted"
@@ -87,18 +100,23 @@ def layers_for(lab: Lab) -> tuple[ShieldParams, EndgameParams]:
 
 def choose_controller(spec: ControllerSpec | None, layers: tuple[ShieldParams, EndgameParams],
                       out: TextIO | None = None):
-    """(controller, action space): spec's (with layers: its shield and endgame settings), or the
-    shipped policy, or APF with a note when none ships."""
+    """(controller, the environment settings it needs: action_space and observation): spec's
+    (with layers: its shield and endgame settings), or RECOMMENDED's, or APF with a note when
+    no policy ships."""
     out = out or sys.stdout
     if spec is not None:
-        return spec.build(*layers), spec.action_space()
-    policy = ControllerSpec("policy", policy="default")
+        return spec.build(*layers), env_settings(spec)
     try:
-        return policy.build(), policy.action_space()
+        return RECOMMENDED.build(*layers), env_settings(RECOMMENDED)
     except (ImportError, OSError, ValueError, RuntimeError) as error:
         print(f"note: no shipped DACOOP policy could be loaded ({type(error).__name__}: {error}); "
               f"using APF (eta {FALLBACK_APF.eta:g}, lambda {FALLBACK_APF.lam:g})", file=out)
-        return FALLBACK_APF.build(), FALLBACK_APF.action_space()
+        return FALLBACK_APF.build(), env_settings(FALLBACK_APF)
+
+
+def env_settings(spec: ControllerSpec) -> dict[str, str]:
+    """The PursuitEnv settings a controller needs: its action space and observation layout."""
+    return {"action_space": spec.action_space(), "observation": spec.observation()}
 
 
 class Session:
@@ -150,17 +168,17 @@ class Session:
 
     @property
     def elapsed_s(self) -> float:
-        return 0.0 if self.started_s is None else self.backend.clock() - self.started_s
+        return 0.0 if self.started_s is None else self.backend.clock.now() - self.started_s
 
     def run(self) -> RunResult:
-        """Play one episode in real time; every robot is stopped however it ends."""
+        """Play one episode on the backend's clock; every robot is stopped however it ends."""
         env, backend = self.env, self.backend
         result = RunResult("error")
         try:
             options = backend.start_options(self.evader_start, self.startup_timeout_s, self._stopping)
             if options is not None:
                 obs, _ = env.reset(seed=self.seed, options=options)
-                self.started_s = backend.clock()
+                self.started_s = backend.clock.now()
             while True:
                 with self._stop_lock:
                     reason = self._stop_reason
@@ -192,7 +210,7 @@ class Session:
         return result
 
     def _overrides(self) -> dict:
-        now = self.backend.clock()
+        now = self.backend.clock.now()
         while True:
             try:
                 kind, agent, heading = self._commands.get_nowait()
@@ -213,7 +231,7 @@ class Session:
             return
         try:
             clients = getattr(self.view, "client_count", None)
-            now = self.backend.clock()
+            now = self.backend.clock.now()
             if clients:
                 self._viewer_seen_s = now
             elif self._viewer_seen_s is not None and now - self._viewer_seen_s > VIEWER_LOST_S:
@@ -326,7 +344,7 @@ def camera_opener(camera, loop_hz: float) -> Callable[[], FrameSource]:
     return lambda: ReplaySource(open_source(source))
 
 
-def open_session(lab: Lab, *, controller_spec: ControllerSpec | None = None, controller=None, action_space=None,
+def open_session(lab: Lab, *, controller_spec: ControllerSpec | None = None, controller=None, settings=None,
                  sources: Mapping[str, Callable[[], FrameSource]] | None = None,
                  ports: Mapping[str, str] | None = None, view=None, seed: int | None = None,
                  max_duration_s: float | None = None, observer=None,
@@ -340,7 +358,7 @@ def open_session(lab: Lab, *, controller_spec: ControllerSpec | None = None, con
     from dacoop.robots.link import LinkGroup
 
     if controller is None:
-        controller, action_space = choose_controller(controller_spec, layers_for(lab), out)
+        controller, settings = choose_controller(controller_spec, layers_for(lab), out)
     robots = [r.robot_tag() for r in lab.agents()]
     references = [t.reference_tag() for t in lab.reference_tags]
     feeds = []
@@ -351,25 +369,37 @@ def open_session(lab: Lab, *, controller_spec: ControllerSpec | None = None, con
             feeds.append(CameraFeed(camera.name, opener, camera.camera_model(), robots, references).start())
         ports = ports or {}
         link = LinkGroup(link_ports((ports.get(r.port, r.port), r.robot_id) for r in lab.agents()))
-        s = lab.safety
-        limits = SafetyLimits(s.tag_lost_s, s.safe_margin_m, s.max_speed_mps, s.contact_margin_m)
-        backend = RobotBackend(lab.arena_model, robots, link, feeds, simulated_evader=lab.evader_robot() is None,
-                               limits=limits, observer=observer)
+        session = build_session(lab, feeds, link, controller, settings, view=view, seed=seed,
+                                max_duration_s=max_duration_s, observer=observer, on_tick=on_tick)
     except BaseException:
         for feed in feeds:
             feed.close()
         if link is not None:
             link.close()
         raise
-    world = WorldParams(dt_s=1.0 / lab.loop_hz, max_steps=round(lab.time_limit_s * lab.loop_hz))
-    env = PursuitEnv(lab.arena_model, len(lab.pursuers()), mode="eval", action_space=action_space,
-                     world=world, backend=backend)
-    evader_start = lab.simulated_evader.start_m if lab.simulated_evader else None
-    session = Session(env, controller, backend, lab=lab, view=view, evader_start=evader_start, seed=seed,
-                      max_duration_s=max_duration_s, startup_timeout_s=lab.safety.startup_timeout_s, on_tick=on_tick)
     if view is not None and hasattr(view, "add_operator_controls"):
-        view.add_operator_controls(env.n, session.estop, session.teleop, session.release)
+        view.add_operator_controls(session.env.n, session.estop, session.teleop, session.release)
     return session
+
+
+def build_session(lab: Lab, feeds: Sequence[EstimateSource], link: RobotCommands, controller,
+                  settings: Mapping[str, str], *,
+                  clock: Clock = REAL_CLOCK, view=None, seed: int | None = None,
+                  max_duration_s: float | None = None, observer=None,
+                  on_tick: Callable[[Session], None] | None = None, turn_aware: bool = False) -> Session:
+    """The backend, environment and Session of a lab over these camera feeds and this link, on
+    this clock (open_session's real ones, or `dacoop.robots.virtual`'s); settings are the
+    environment's that the controller needs (env_settings)."""
+    s = lab.safety
+    limits = SafetyLimits(s.tag_lost_s, s.safe_margin_m, s.max_speed_mps, s.contact_margin_m)
+    robots = [r.robot_tag() for r in lab.agents()]
+    backend = RobotBackend(lab.arena_model, robots, link, feeds, simulated_evader=lab.evader_robot() is None,
+                           limits=limits, clock=clock, observer=observer, turn_aware=turn_aware)
+    world = WorldParams(dt_s=1.0 / lab.loop_hz, max_steps=round(lab.time_limit_s * lab.loop_hz))
+    env = PursuitEnv(lab.arena_model, len(lab.pursuers()), mode="eval", world=world, backend=backend, **settings)
+    evader_start = lab.simulated_evader.start_m if lab.simulated_evader else None
+    return Session(env, controller, backend, lab=lab, view=view, evader_start=evader_start, seed=seed,
+                   max_duration_s=max_duration_s, startup_timeout_s=s.startup_timeout_s, on_tick=on_tick)
 
 
 def run_session(session: Session) -> RunResult:

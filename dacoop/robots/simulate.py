@@ -44,10 +44,11 @@ from typing import Callable, Mapping, Sequence, TextIO
 import numpy as np
 
 from dacoop.control.controllers import ControllerSpec
+from dacoop.control.evaluate import episode_seed
 from dacoop.files import read_user_text
 from dacoop.robots.camera import CameraError, Frame, FrameSource
 from dacoop.robots.fake_robot import FakeRobot, FakeRobotServer, Pose
-from dacoop.robots.lab import SYNTHETIC, Lab, lab_file, load_lab, parse_lab
+from dacoop.robots.lab import SYNTHETIC, CameraSpec, Lab, lab_file, load_lab, parse_lab
 from dacoop.robots.loop import Session, open_session, run_session
 from dacoop.robots.protocol import RobotState
 from dacoop.robots.synthetic import RobotPose, Scene, SyntheticCamera, render_frame
@@ -149,25 +150,55 @@ class FaultState:
             return frozenset(self._hidden)
 
 
+@dataclass(frozen=True, eq=False)
+class SyntheticView:
+    """A synthetic lab camera as `--simulate` renders it: its true view of the robots' tags, the
+    floor and reference tags as it sees them (rendered once), blur, and a bank of sensor noise."""
+
+    camera: SyntheticCamera
+    scene: Scene
+    """The robots' tags (the references are in the background)."""
+    background: np.ndarray
+    noise: np.ndarray
+    """(bank, H, W) int16 grey levels; frame k gets noise[k % bank]."""
+    blur_sigma_px: float
+
+    @classmethod
+    def of(cls, lab: Lab, spec: CameraSpec, rng: np.random.Generator) -> SyntheticView:
+        """The view of one of the lab's synthetic cameras; its noise bank is drawn from rng."""
+        view = spec.synthetic
+        camera = SyntheticCamera(spec.camera_model(), CameraPose.looking_at(view.eye_m, view.target_m, view.image_up),
+                                 spec.name)
+        references = tuple(t.reference_tag() for t in lab.reference_tags)
+        background = render_frame(camera, Scene(references, ()), {})
+        shape = (camera.model.height, camera.model.width)
+        noise = np.rint(rng.normal(0.0, view.noise_sigma, (_NOISE_BANK, *shape))).astype(np.int16)
+        return cls(camera, Scene((), tuple(r.robot_tag() for r in lab.agents())), background, noise, view.blur_sigma_px)
+
+    def render(self, poses: Mapping[int, RobotPose], index: int, hidden: frozenset[int] = frozenset()) -> np.ndarray:
+        """Frame number index with the robots at poses (by id), those in hidden covered."""
+        image = render_frame(self.camera, self.scene, poses, hidden=hidden, background=self.background,
+                             blur_sigma_px=self.blur_sigma_px, supersample=2)
+        noisy = image.astype(np.int16) + self.noise[index % len(self.noise)]
+        return np.clip(noisy, 0, 255).astype(np.uint8)
+
+
 class SyntheticLiveSource(FrameSource):
     """A synthetic camera as a live one: frames at fps_hz in real time of the robots' true poses.
 
-    background: the floor and reference tags as this camera sees them (rendered once).
     truth() gives {robot id: (x, y, heading)} now; record(camera, capture time, poses) keeps
     the truth behind each frame. While the fault state stops this camera, read() waits and
     raises CameraError after CAMERA_TIMEOUT_S, and opening one fails.
     """
 
-    def __init__(self, camera: SyntheticCamera, scene: Scene, background: np.ndarray, noise: np.ndarray,
-                 truth: Callable[[], Mapping[int, RobotPose]], faults: FaultState, fps_hz: float,
-                 blur_sigma_px: float, record: Callable[[str, float, Mapping[int, RobotPose]], None] | None = None,
+    def __init__(self, view: SyntheticView, truth: Callable[[], Mapping[int, RobotPose]], faults: FaultState,
+                 fps_hz: float, record: Callable[[str, float, Mapping[int, RobotPose]], None] | None = None,
                  clock: Callable[[], float] = time.monotonic):
-        super().__init__(f"synthetic:{camera.name}")
-        if faults.camera_stopped(camera.name):
-            raise CameraError(f"{camera.name}: cannot open, the camera is not delivering")
-        self.camera, self.scene, self.background, self.noise = camera, scene, background, noise
-        self.truth, self.faults, self.record, self.clock = truth, faults, record, clock
-        self.period_s, self.blur_sigma_px = 1.0 / fps_hz, blur_sigma_px
+        super().__init__(f"synthetic:{view.camera.name}")
+        if faults.camera_stopped(view.camera.name):
+            raise CameraError(f"{view.camera.name}: cannot open, the camera is not delivering")
+        self.view, self.truth, self.faults, self.record, self.clock = view, truth, faults, record, clock
+        self.period_s = 1.0 / fps_hz
         self._next_s: float | None = None
         self._index = 0
 
@@ -179,18 +210,16 @@ class SyntheticLiveSource(FrameSource):
             time.sleep(self._next_s - now)
         self._next_s = max(self._next_s + self.period_s, self.clock() - self.period_s)  # no burst after a stall
         waited_since = self.clock()
-        while self.faults.camera_stopped(self.camera.name):
+        name = self.view.camera.name
+        while self.faults.camera_stopped(name):
             if self.clock() - waited_since >= CAMERA_TIMEOUT_S:
-                raise CameraError(f"{self.camera.name} stopped delivering frames")
+                raise CameraError(f"{name} stopped delivering frames")
             time.sleep(0.02)
         capture_s = self.clock()
         poses = dict(self.truth())
-        image = render_frame(self.camera, self.scene, poses, hidden=self.faults.hidden(), background=self.background,
-                             blur_sigma_px=self.blur_sigma_px, supersample=2)
-        noisy = image.astype(np.int16) + self.noise[self._index % len(self.noise)]
-        image = np.clip(noisy, 0, 255).astype(np.uint8)
+        image = self.view.render(poses, self._index, self.faults.hidden())
         if self.record is not None:
-            self.record(self.camera.name, capture_s, poses)
+            self.record(name, capture_s, poses)
         frame = Frame(image, capture_s, self._index)
         self._index += 1
         return frame
@@ -213,25 +242,48 @@ def _rms(values: list[float]) -> float | None:
     return float(np.sqrt(np.mean(np.square(values)))) if values else None
 
 
+def check_synthetic(lab: Lab) -> None:
+    """ValueError unless every camera of the lab is synthetic (what --simulate can render)."""
+    not_synthetic = [c.name for c in lab.cameras if c.source != SYNTHETIC]
+    if not_synthetic:
+        raise ValueError(f"--simulate renders synthetic cameras only; cameras {not_synthetic} of lab "
+                         f"{lab.name!r} are real (give a lab whose cameras have source \"{SYNTHETIC}\")")
+
+
+def simulated_starts(lab: Lab, seed: int) -> dict[str, Pose]:
+    """Where the fake robots start, by name: lab.simulation.robot_starts, the others where the
+    arena's spawn rule puts them for this seed (the draws PursuitEnv.reset(seed=seed) makes, so
+    the simulator's episode of that seed starts there too), facing +y as in the simulator."""
+    pursuers, evader = lab.arena_model.spawn_positions(len(lab.pursuers()), np.random.default_rng(seed))
+    spawned = {r.name: p for r, p in zip(lab.pursuers(), pursuers)}
+    if lab.evader_robot() is not None:
+        spawned[lab.evader_robot().name] = evader
+    starts = {}
+    for name, (x, y) in spawned.items():
+        given = lab.simulation.robot_starts.get(name)
+        starts[name] = (Pose(given[0], given[1], math.radians(given[2])) if given
+                        else Pose(float(x), float(y), math.pi / 2))
+    return starts
+
+
 class Simulation:
     """A lab with synthetic cameras, run against fake robots on pseudo-terminals.
 
-    Fake robots start at lab.simulation.robot_starts, the others by the arena's spawn rule
-    (drawn from seed), facing +y as in the simulator.
+    The run is episode `episode` (default 0) of seed: it starts as that episode of `dacoop eval
+    --seed SEED` and of `dacoop robots --simulate --episodes N --seed SEED` does
+    (`simulated_starts`), and the environment is reset with the same seed.
     """
 
-    def __init__(self, lab: Lab, faults: Sequence[Fault] = (), seed: int = 0):
-        not_synthetic = [c.name for c in lab.cameras if c.source != SYNTHETIC]
-        if not_synthetic:
-            raise ValueError(f"--simulate renders synthetic cameras only; cameras {not_synthetic} of lab "
-                             f"{lab.name!r} are real (give a lab whose cameras have source \"{SYNTHETIC}\")")
+    def __init__(self, lab: Lab, faults: Sequence[Fault] = (), seed: int = 0, episode: int = 0):
+        check_synthetic(lab)
         self.lab, self.seed = lab, seed
+        self.episode_seed = episode_seed(seed, episode)
         self.agents = lab.agents()
         self._by_name = {r.name: r for r in self.agents}
         self.faults = [self._checked(f) for f in faults]
         self.fault_state = FaultState()
         self._rng = np.random.default_rng(seed)
-        starts = self._starts()
+        starts = simulated_starts(lab, self.episode_seed)
         self.fake_robots = {r.robot_id: FakeRobot(r.robot_id, starts[r.name]) for r in self.agents}
         self.servers: dict[str, FakeRobotServer] = {}
         try:
@@ -252,7 +304,7 @@ class Simulation:
         self._fault_times: dict[int, tuple[float, float]] = {}
         self.session: Session | None = None
         self._out: TextIO = sys.stdout
-        self._cameras = {c.name: self._synthetic_camera(c) for c in lab.cameras}
+        self._views = {c.name: SyntheticView.of(lab, c, self._rng) for c in lab.cameras}
 
     # -- set-up ----------------------------------------------------------------------------
 
@@ -267,34 +319,9 @@ class Simulation:
             raise ValueError(f"fault {fault}: no target {fault.target!r}; choose one of {', '.join(sorted(names))}")
         return fault
 
-    def _starts(self) -> dict[str, Pose]:
-        lab = self.lab
-        pursuers, evader = lab.arena_model.spawn_positions(len(lab.pursuers()), self._rng)
-        spawned = {r.name: p for r, p in zip(lab.pursuers(), pursuers)}
-        if lab.evader_robot() is not None:
-            spawned[lab.evader_robot().name] = evader
-        starts = {}
-        for name, (x, y) in spawned.items():
-            given = lab.simulation.robot_starts.get(name)
-            starts[name] = (Pose(given[0], given[1], math.radians(given[2])) if given
-                            else Pose(float(x), float(y), math.pi / 2))
-        return starts
-
-    def _synthetic_camera(self, spec) -> tuple[SyntheticCamera, np.ndarray, np.ndarray, float, Scene]:
-        view = spec.synthetic
-        camera = SyntheticCamera(spec.camera_model(), CameraPose.looking_at(view.eye_m, view.target_m, view.image_up),
-                                 spec.name)
-        robots = tuple(r.robot_tag() for r in self.agents)
-        references = tuple(t.reference_tag() for t in self.lab.reference_tags)
-        background = render_frame(camera, Scene(references, ()), {})
-        shape = (camera.model.height, camera.model.width)
-        noise = np.rint(self._rng.normal(0.0, view.noise_sigma, (_NOISE_BANK, *shape))).astype(np.int16)
-        return camera, background, noise, view.blur_sigma_px, Scene((), robots)
-
     def opener(self, name: str) -> Callable[[], FrameSource]:
-        camera, background, noise, blur, scene = self._cameras[name]
-        return lambda: SyntheticLiveSource(camera, scene, background, noise, self.truth, self.fault_state,
-                                           self.lab.loop_hz, blur, self._record)
+        return lambda: SyntheticLiveSource(self._views[name], self.truth, self.fault_state, self.lab.loop_hz,
+                                           self._record)
 
     def truth(self) -> dict[int, RobotPose]:
         """Every fake robot's true (x, y, heading) now."""
@@ -325,7 +352,7 @@ class Simulation:
         error = None
         try:
             self.session = open_session(self.lab, controller_spec=controller_spec, sources=sources, ports=ports,
-                                        view=view, seed=self.seed, max_duration_s=max_duration_s,
+                                        view=view, seed=self.episode_seed, max_duration_s=max_duration_s,
                                         observer=self._observe, on_tick=self._tick, out=out)
             print(f"simulating {self.lab.name}: {len(self.agents)} fake robots on {len(self.servers)} ptys, "
                   f"{len(self.lab.cameras)} synthetic cameras, controller {self.session.controller.name}"

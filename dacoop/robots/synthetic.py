@@ -126,10 +126,10 @@ def tag_texture(tag_id: int, scene: Scene) -> np.ndarray:
     return np.where(black, scene.ink_level, scene.paper_level).astype(np.float32)
 
 
-def _with_quiet_zone(corners_m: np.ndarray) -> np.ndarray:
-    """Corners of the printed square including the quiet zone, from the tag's corners."""
+def with_quiet_zone(corners_m: np.ndarray) -> np.ndarray:
+    """Corners of the printed square including the quiet zone, from the tag's corners (..., 4, 3)."""
     scale = (TAG_CELLS + 2 * QUIET_ZONE_CELLS) / TAG_CELLS
-    centre = corners_m.mean(axis=0)
+    centre = corners_m.mean(axis=-2, keepdims=True)
     return centre + (corners_m - centre) * scale
 
 
@@ -160,7 +160,7 @@ def render_frame(
     else:
         image = background.astype(np.float32)
     for tag in scene.reference_tags:
-        draw_plane(image, tag_texture(tag.tag_id, scene), _with_quiet_zone(tag.corners_m), camera, supersample)
+        draw_plane(image, tag_texture(tag.tag_id, scene), with_quiet_zone(tag.corners_m), camera, supersample)
     robots = {robot.robot_id: robot for robot in scene.robots}
     for robot_id, (x, y, heading) in robot_poses.items():
         if robot_id in hidden:
@@ -169,7 +169,7 @@ def render_frame(
             raise ValueError(f"no robot {robot_id} in the scene (robots {sorted(robots)})")
         robot = robots[robot_id]
         corners = tag_corners((x, y), heading - robot.heading_offset_rad, robot.tag_size_m, robot.height_m)
-        draw_plane(image, tag_texture(robot.tag_id, scene), _with_quiet_zone(corners), camera, supersample)
+        draw_plane(image, tag_texture(robot.tag_id, scene), with_quiet_zone(corners), camera, supersample)
     return sensor(image, blur_sigma_px, noise_sigma, seed)
 
 

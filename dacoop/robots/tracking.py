@@ -27,6 +27,7 @@ The pipeline per camera frame is a few pure functions:
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, replace
 from typing import Iterable, Sequence
 
@@ -72,9 +73,8 @@ class CameraModel:
 
     def project(self, points_m: np.ndarray, pose: CameraPose) -> np.ndarray:
         """World points (N, 3) to pixel coordinates (N, 2), distortion applied."""
-        rvec, _ = cv2.Rodrigues(pose.rotation)
         px, _ = cv2.projectPoints(np.asarray(points_m, dtype=np.float64).reshape(-1, 1, 3),
-                                  rvec, pose.translation, self.K, self.dist)
+                                  pose.rvec, pose.translation, self.K, self.dist)
         return px.reshape(-1, 2)
 
 
@@ -96,6 +96,11 @@ class CameraPose:
         """The camera centre in world coordinates."""
         return -self.rotation.T @ self.translation
 
+    @functools.cached_property
+    def rvec(self) -> np.ndarray:
+        """The rotation as OpenCV's Rodrigues vector (3, 1)."""
+        return cv2.Rodrigues(self.rotation)[0]
+
     @classmethod
     def looking_at(cls, eye_m, target_m, image_up=(0.0, 1.0, 0.0)) -> CameraPose:
         """A camera at eye_m looking at target_m, with image_up (world) pointing up in the image."""
@@ -110,17 +115,19 @@ class CameraPose:
         return cls(rotation, -rotation @ eye)
 
 
-def tag_corners(centre_xy_m, heading_rad: float, size_m: float, z_m: float) -> np.ndarray:
-    """World corners (4, 3) of a face-up tag, in the pinned order (printed TL, TR, BR, BL).
+def tag_corners(centre_xy_m, heading_rad, size_m, z_m) -> np.ndarray:
+    """World corners (4, 3) of a face-up tag, in the pinned order (printed TL, TR, BR, BL);
+    of several tags at once, (T, 4, 3), given centres (T, 2) and headings, sizes, heights (T,).
 
     heading_rad is the direction of the tag's printed top; seen from above, its printed
     left is 90 degrees counter-clockwise from there.
     """
-    forward = unit(heading_rad) * (size_m / 2)
+    forward = unit(np.asarray(heading_rad, dtype=np.float64)) * (np.asarray(size_m)[..., None] / 2)
     left = rotate90(forward)
-    centre = np.asarray(centre_xy_m, dtype=np.float64)
-    xy = centre + np.stack([forward + left, forward - left, -forward - left, -forward + left])
-    return np.column_stack([xy, np.full(4, z_m)])
+    centre = np.asarray(centre_xy_m, dtype=np.float64)[..., None, :]
+    xy = centre + np.stack([forward + left, forward - left, -forward - left, -forward + left], axis=-2)
+    z = np.broadcast_to(np.asarray(z_m, dtype=np.float64)[..., None, None], (*xy.shape[:-1], 1))
+    return np.concatenate([xy, z], axis=-1)
 
 
 def planar_pose(corners_xy_m: np.ndarray) -> tuple[np.ndarray, float]:
