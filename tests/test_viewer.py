@@ -507,6 +507,15 @@ def test_playback_steps_through_the_recording():
         playback.close()
 
 
+
+def _first_policy_step(viewer) -> Frame:
+    """Start the viewer, pause it and take one step; the frame it drew."""
+    viewer.start()
+    viewer.commands.put(("pause",))
+    viewer.commands.put(("step",))
+    wait_until(lambda: viewer.env.step_count >= 1 and viewer.commands.empty(), what="a policy step")
+    return viewer._frames[-1]
+
 def test_learned_policies_drive_the_viewer_and_show_their_q_values(tmp_path):
     from dacoop.control.policy import PolicyMetadata, QNetwork, save_checkpoint
 
@@ -518,11 +527,7 @@ def test_learned_policies_drive_the_viewer_and_show_their_q_values(tmp_path):
     viewer = Viewer(config)
     try:
         assert viewer.unavailable == {} and viewer.kind == "policy"  # the learned policy by default
-        viewer.start()
-        viewer.commands.put(("pause",))
-        viewer.commands.put(("step",))
-        wait_until(lambda: viewer.env.step_count >= 1 and viewer.commands.empty(), what="a policy step")
-        frame = viewer._frames[-1]
+        frame = _first_policy_step(viewer)
         assert frame.q_values.shape == (3, 24)
         eta, lam = frame.snapshot.eta, frame.snapshot.lam
         best = frame.q_values.argmax(axis=1)
@@ -682,11 +687,7 @@ def test_the_viewer_plays_a_scan_layout_policy_with_side_actions(tmp_path):
     try:
         assert viewer.unavailable == {} and viewer.kind == "policy"
         assert (viewer.env.observation, viewer.env.action_space) == ("scan", "dacoop-side")
-        viewer.start()
-        viewer.commands.put(("pause",))
-        viewer.commands.put(("step",))
-        wait_until(lambda: viewer.env.step_count >= 1 and viewer.commands.empty(), what="a policy step")
-        frame = viewer._frames[-1]
+        frame = _first_policy_step(viewer)
         # The panel's grid shows each pair's best side: for the widened policy, the rule's.
         assert frame.q_values.shape == (3, 24)
         np.testing.assert_array_equal(frame.q_values, viewer.controller.q_values[:, :24])
