@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import datetime
 import importlib.resources
+import itertools
 import os
 import pickle
 from dataclasses import dataclass
@@ -528,20 +529,19 @@ def widen(policy: Policy, layout: str, action_space: str) -> Policy:
     if (old.action_space, action_space) not in (("dacoop", "dacoop-side"), (action_space, action_space)):
         raise CheckpointMismatch(f"a policy of the {old.action_space!r} actions cannot be widened to {action_space!r}")
     network = QNetwork(len(action_table(action_space)), LAYOUTS[layout].n_local)
-    state = {name: tensor.clone() for name, tensor in policy.network.state_dict().items()}
-    trunk, n_new = network.parts().trunk[0], network.n_local - old.n_local
-    # (state names come from the old network, laid out as the new one: same module tree)
-    trunk_name = next(name for name, tensor in network.named_parameters() if tensor is trunk.weight)
-    local, features = state[trunk_name].split([old.n_local, state[trunk_name].shape[1] - old.n_local], dim=1)
-    state[trunk_name] = torch.cat([local, local.new_zeros(len(local), n_new), features], dim=1)
-    last = network.parts().advantage[-1]
+    trunk, last = network.parts().trunk[0], network.parts().advantage[-1]
     repeat = network.n_actions // old.n_actions
-    for kind in ("weight", "bias"):
-        name = next(name for name, tensor in network.named_parameters() if tensor is getattr(last, kind))
-        state[name] = state[name].repeat(repeat, *([1] * (state[name].dim() - 1)))
-        if kind == "bias":
-            state[name][old.n_actions:] -= SIDE_DISCOUNT
-    network.load_state_dict(state)
+    with torch.no_grad():
+        for before, after in zip(itertools.chain(*policy.network.parts()), itertools.chain(*network.parts())):
+            weight, bias = before.weight, before.bias
+            if after is trunk:  # the new inputs sit between the old local numbers and the teammate features
+                zeros = weight.new_zeros(len(weight), network.n_local - old.n_local)
+                weight = torch.cat([weight[:, : old.n_local], zeros, weight[:, old.n_local :]], dim=1)
+            if after is last:
+                weight, bias = weight.repeat(repeat, 1), bias.repeat(repeat)
+                bias[old.n_actions :] -= SIDE_DISCOUNT
+            after.weight.copy_(weight)
+            after.bias.copy_(bias)
     network.eval()
     metadata = dataclasses.replace(old, layout_version=LAYOUTS[layout].version, action_space=action_space,
                                    action_table=action_table(action_space),
