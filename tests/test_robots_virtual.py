@@ -40,7 +40,7 @@ from dacoop.sim.env import PursuitEnv
 from dacoop.sim.params import WorldParams
 
 APF_ENV = {"action_space": "dacoop", "observation": "paper"}
-"""The environment settings an APF controller plays in (dacoop.robots.loop.env_settings)."""
+"""The environment settings an APF controller plays in (ControllerSpec.env_settings)."""
 
 LAB = load_lab("simulated-lab")
 SHORT = LAB.model_copy(update={"time_limit_s": 8.0})

@@ -123,6 +123,10 @@ class ControllerSpec:
 
         return read_metadata(resolve_policy(self.policy)).layout
 
+    def env_settings(self) -> dict[str, str]:
+        """The PursuitEnv settings this controller needs: action_space and observation."""
+        return {"action_space": self.action_space(), "observation": self.observation()}
+
 
 def controller_spec(kind: str, eta: float | None = None, lam: float | None = None,
                     policy: str = "default", shield: bool = False, endgame: bool = False) -> ControllerSpec:

@@ -105,18 +105,14 @@ def choose_controller(spec: ControllerSpec | None, layers: tuple[ShieldParams, E
     no policy ships."""
     out = out or sys.stdout
     if spec is not None:
-        return spec.build(*layers), env_settings(spec)
+        return spec.build(*layers), spec.env_settings()
     try:
-        return RECOMMENDED.build(*layers), env_settings(RECOMMENDED)
+        return RECOMMENDED.build(*layers), RECOMMENDED.env_settings()
     except (ImportError, OSError, ValueError, RuntimeError) as error:
         print(f"note: no shipped DACOOP policy could be loaded ({type(error).__name__}: {error}); "
               f"using APF (eta {FALLBACK_APF.eta:g}, lambda {FALLBACK_APF.lam:g})", file=out)
-        return FALLBACK_APF.build(), env_settings(FALLBACK_APF)
+        return FALLBACK_APF.build(), FALLBACK_APF.env_settings()
 
-
-def env_settings(spec: ControllerSpec) -> dict[str, str]:
-    """The PursuitEnv settings a controller needs: its action space and observation layout."""
-    return {"action_space": spec.action_space(), "observation": spec.observation()}
 
 
 class Session:
@@ -389,7 +385,7 @@ def build_session(lab: Lab, feeds: Sequence[EstimateSource], link: RobotCommands
                   on_tick: Callable[[Session], None] | None = None, turn_aware: bool = False) -> Session:
     """The backend, environment and Session of a lab over these camera feeds and this link, on
     this clock (open_session's real ones, or `dacoop.robots.virtual`'s); settings are the
-    environment's that the controller needs (env_settings)."""
+    environment's that the controller needs (ControllerSpec.env_settings)."""
     s = lab.safety
     limits = SafetyLimits(s.tag_lost_s, s.safe_margin_m, s.max_speed_mps, s.contact_margin_m)
     robots = [r.robot_tag() for r in lab.agents()]

@@ -60,18 +60,20 @@ def build_controller(kind: str, config: ViewerConfig, eta: float, lam: float):
     """(controller, the environment's settings it needs: action_space and observation) for a
     CONTROLLER_NAMES key; learned kinds may raise anything."""
     if kind in APF_KINDS:
-        return ControllerSpec(kind=kind, eta=eta, lam=lam).build(), {"action_space": "dacoop", "observation": "paper"}
+        spec = ControllerSpec(kind=kind, eta=eta, lam=lam)
+        return spec.build(), spec.env_settings()
     if kind not in CONTROLLER_NAMES:
         raise ValueError(f"unknown controller {kind!r}; choose one of {', '.join(CONTROLLER_NAMES)}")
     spec = ControllerSpec(kind="policy", policy=config.policy if kind == "policy" else config.d3qn_policy,
                           shield=config.shield, endgame=config.endgame)
-    controller, action_space = spec.build(), spec.action_space()
+    controller, settings = spec.build(), spec.env_settings()
+    action_space = settings["action_space"]
     # DACOOP's kind plays the generalist too: its side actions are the same pairs, with a side.
     wanted = ("dacoop", "dacoop-side") if kind == "policy" else ("heading",)
     if action_space not in wanted:
         raise ValueError(f"checkpoint {spec.policy!r} acts in the {action_space!r} action space, "
                          f"{CONTROLLER_NAMES[kind]} needs {' or '.join(map(repr, wanted))}")
-    return controller, {"action_space": action_space, "observation": spec.observation()}
+    return controller, settings
 
 
 def learned_controllers(config: ViewerConfig) -> tuple[dict, dict[str, str]]:
