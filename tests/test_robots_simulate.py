@@ -88,19 +88,6 @@ def test_pursuers_capture_the_simulated_evader_over_the_ptys(shield, endgame):
     assert report["all_stopped_at_end"]
 
 
-@pytest.mark.slow
-def test_the_policy_alone_captures_in_most_runs_of_the_staged_scene():
-    # Since the evader senses walls as the release does (issue 27), the policy alone captures
-    # from the staged start in about 3 of 4 runs (2.1-2.2 s); in the others a first pass misses
-    # and a pursuer touches a captured teammate at about 5 s (`python scripts/robot_capture.py
-    # --runs 10 --layers none`: 8 of 10). Ten runs, at least half captured: a 2 % chance of a
-    # false alarm at that rate. The shield's runs above capture every time.
-    spec = ControllerSpec("policy", policy="default")
-    outcomes = [Simulation(staged_lab(), seed=k).run(spec, max_duration_s=20.0, out=quiet())["outcome"]
-                for k in range(10)]
-    assert outcomes.count("success") >= 5 and set(outcomes) <= {"success", "collision"}, outcomes
-
-
 FAULTS = ["lost-tag:1.5:1:p1", "drop-port:3.5:1.5:p0", "camera-stop:6.5:1.5", "noise:9.5:1.5"]
 
 

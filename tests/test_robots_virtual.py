@@ -21,7 +21,7 @@ from dacoop.robots.fake_robot import Pose
 from dacoop.robots.lab import load_lab
 from dacoop.robots.loop import layers_for
 from dacoop.robots.protocol import HeadingCommand, RobotState, Stop, encode
-from dacoop.robots.simulate import SyntheticView
+from dacoop.robots.simulate import SyntheticView, staged_lab
 from dacoop.robots.tags import TagDetector
 from dacoop.robots.tracking import RobotTag, robot_poses, solve_camera_pose
 from dacoop.robots.virtual import (
@@ -240,6 +240,18 @@ def test_bad_arguments_and_real_cameras_are_refused(argv, message, capsys):
     except SystemExit as exit_:  # argparse refuses a bad value itself
         code = exit_.code
     assert code != 0 and message in capsys.readouterr().err
+
+
+def test_the_policy_alone_captures_in_most_runs_of_the_staged_scene():
+    # Since the evader senses walls as the release does (issue 27), the policy alone captures
+    # from the staged start in 33 ticks (2.2 s) in 14 of these 20 episodes; in the others a first
+    # pass misses and a pursuer touches a captured teammate. In real time (a slow test until
+    # December) the same claim failed in CI, 4 of 10, where an idle machine had 8 of 10: the
+    # loop's timing moved with the host's load. On the virtual clock it does not.
+    result = play_episodes(staged_lab(), ControllerSpec("policy", policy="default"), episodes=20)
+    outcomes = [e.outcome for e in result.episodes]
+    assert outcomes.count("success") >= 10 and set(outcomes) <= {"success", "collision"}, outcomes
+    assert {e.steps for e in result.episodes if e.outcome == "success"} <= set(range(30, 40))
 
 
 def test_the_endgame_planner_works_without_its_time_budget_on_the_virtual_clock():
