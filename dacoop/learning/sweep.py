@@ -372,19 +372,28 @@ def table(sweep: Sweep, summary: dict) -> str:
 
 
 def figure(summary: dict, out: Path) -> None:
-    """Each grid point's seeds (dots) and their mean with its 95 % interval."""
+    """Each grid point's seeds (dots, with their Wilson intervals over the evaluation episodes)
+    and, where it has several, their mean with its 95 % interval."""
     plt = _pyplot()
     points = summary["points"]
     fig, ax = plt.subplots(figsize=(max(5.0, 1.2 * len(points) + 2), 4))
-    finished = [x for x, point in enumerate(points) if point["success"] is not None]
-    for x in finished:
-        point, s = points[x], points[x]["success"]
-        first = x == finished[0]  # one legend entry each
-        ax.scatter([x] * len(point["trials"]), [100 * t["success"] for t in point["trials"]], color="tab:blue",
-                   alpha=0.6, label="a seed" if first else None)
-        low, high = s["ci95"] or (s["mean"], s["mean"])
-        ax.errorbar([x + 0.15], [100 * s["mean"]], yerr=[[100 * (s["mean"] - low)], [100 * (high - s["mean"])]],
-                    fmt="D", color="black", capsize=4, label="mean, 95 % interval" if first else None)
+    labelled = set()  # one legend entry each
+
+    def label(text: str) -> str | None:
+        first = text not in labelled
+        labelled.add(text)
+        return text if first else None
+
+    for x, point in enumerate(points):
+        for t in point["trials"]:
+            y, (low, high) = 100 * t["success"], t["ci95"]
+            ax.errorbar([x], [y], yerr=[[y - 100 * low], [100 * high - y]], fmt="o", color="tab:blue", alpha=0.6,
+                        capsize=2, label=label("a seed, 95 % Wilson interval"))
+        s = point["success"]
+        if s is not None and s["ci95"] is not None:
+            (low, high), mean = s["ci95"], s["mean"]
+            ax.errorbar([x + 0.15], [100 * mean], yerr=[[100 * (mean - low)], [100 * (high - mean)]],
+                        fmt="D", color="black", capsize=4, label=label("mean of the seeds, 95 % interval"))
     ax.set_xlim(-0.5, len(points) - 0.5)
     ax.set_xticks(range(len(points)), [point["label"] for point in points], rotation=20, ha="right", fontsize=8)
     ax.set_ylabel("success rate (%)")
