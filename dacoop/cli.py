@@ -124,7 +124,7 @@ def _recipe_changes(args: argparse.Namespace) -> dict:
     """The recipe fields that `dacoop train`'s options override (also on --resume)."""
     overrides = (("episodes", args.episodes), ("updates_per_step", args.updates_per_step),
                  ("epsilon_start", args.epsilon_start), ("lr", args.lr), ("lr_end", args.lr_end),
-                 ("gamma", args.gamma))
+                 ("gamma", args.gamma), ("value_warmup_updates", args.value_warmup))
     return {k: v for k, v in overrides if v is not None}
 
 
@@ -209,6 +209,9 @@ def _add_train_options(tr: argparse.ArgumentParser) -> None:
     tr.add_argument("--lr", type=float, help="override the recipe's learning rate (Adam)")
     tr.add_argument("--lr-end", type=float,
                     help="decay the learning rate linearly to this over the training episodes")
+    tr.add_argument("--value-warmup", type=int, metavar="UPDATES",
+                    help="the first UPDATES updates train the value stream only, so that a policy "
+                         "fine-tuned with --init keeps its choices while its values adapt")
     tr.add_argument("--gamma", type=float,
                     help="override the recipe's discount (the reward's potential shaping keeps the spec's 0.99)")
     tr.add_argument("--checkpoint-every", type=int, default=500,

@@ -123,6 +123,31 @@ def test_a_new_learning_rate_sets_the_size_of_adams_next_step():
     assert learner.lr == 3e-4  # the rate it was made with, which a resumed state must match
 
 
+def test_value_only_updates_keep_the_advantage_stream_and_the_greedy_actions():
+    torch.manual_seed(3)
+    learner = D3QNLearner(lr=1e-3, value_only_updates=2)
+    network, rng = learner.online, np.random.default_rng(3)
+    value = {name for name, _ in network.named_parameters() if name.startswith("value.")}
+    obs = torch.from_numpy(rng.normal(size=(64, 9)).astype(np.float32))
+
+    def snapshot():
+        with torch.no_grad():
+            return {name: p.detach().clone() for name, p in network.named_parameters()}, network(obs).argmax(1)
+
+    before, greedy = snapshot()
+    for _ in range(2):
+        learner.update(*random_batch(rng))
+    during, greedy_during = snapshot()
+    for name, p in during.items():
+        assert torch.equal(p, before[name]) != (name in value), name  # only the value stream moved
+    assert torch.equal(greedy_during, greedy)
+    learner.update(*random_batch(rng))  # the warm-up is over: every layer learns
+    after, _ = snapshot()
+    assert all(not torch.equal(p, during[name]) for name, p in after.items())
+    with pytest.raises(ValueError, match="value_only_updates must be >= 0"):
+        D3QNLearner(value_only_updates=-1)
+
+
 def test_target_network_is_copied_every_target_every_updates():
     learner = D3QNLearner(target_every=3)
     start = copy.deepcopy(learner.online.state_dict())

@@ -52,6 +52,13 @@ def test_the_shipped_sweep_specs_check(capsys, monkeypatch, name, options):
     assert [line.strip() for line in lines[1:]] == [f"{i}_seed-{i}: {options} --seed {i}" for i in range(3)]
 
 
+@pytest.mark.parametrize("spec", sorted(p.name for p in (ROOT / "sweeps").glob("*.json")))
+def test_every_shipped_sweep_spec_checks(capsys, monkeypatch, spec):
+    monkeypatch.chdir(ROOT)
+    assert main(["sweep", f"sweeps/{spec}", "--check"]) == 0
+    assert capsys.readouterr().out.startswith(f"sweeps/{spec}: ")
+
+
 @pytest.mark.parametrize("name, teams", [("generalist-ablation", ""), ("generalist-ablation-teams3", " --teams 3")])
 def test_the_ablation_specs_list_the_four_variants(capsys, monkeypatch, name, teams):
     monkeypatch.chdir(ROOT)

@@ -270,6 +270,8 @@ def test_environments_take_the_training_arenas_in_turn(tmp_path):
      "epsilon_start must be between 0 and 1, got 1.5"),
     ({"recipe": dataclasses.replace(TINY, episodes=0)}, ValueError, "episodes must be at least 1, got 0"),
     ({"recipe": dataclasses.replace(TINY, lr_end=0.0)}, ValueError, "lr_end must be above 0, got 0.0"),
+    ({"recipe": dataclasses.replace(TINY, value_warmup_updates=-1)}, ValueError,
+     "value_warmup_updates must be at least 0, got -1"),
     ({"recipe": dataclasses.replace(TINY, gamma=1.0)}, ValueError,
      r"gamma must be between 0 and 1 \(both excluded\), got 1.0"),
     ({"checkpoint_every": 0}, ValueError, "checkpoint_every must be at least 1, got 0"),
@@ -296,6 +298,18 @@ def test_init_starts_both_networks_from_the_policy(tmp_path):
     assert read_metadata(run / "last.pt").episodes == load_policy("default").metadata.episodes + 2
 
 
+def test_a_value_warmup_fine_tunes_the_value_stream_only(tmp_path):
+    from dacoop.control.policy import load_policy
+
+    recipe = dataclasses.replace(TINY, episodes=2, value_warmup_updates=10**9)
+    run = train(dataclasses.replace(_config(tmp_path / "run"), recipe=recipe, init="default"),
+                progress=False, compile=False)
+    shipped, tuned = load_policy("default").network.state_dict(), _weights(run / "last.pt")
+    assert torch.load(saved_state(run)[1], weights_only=True)["updates"] > 0
+    for name, weights in shipped.items():
+        assert torch.equal(tuned[name], weights) != name.startswith("value."), name
+
+
 def test_the_learning_rate_falls_linearly_over_the_episodes(tmp_path):
     from unittest import mock
 
@@ -313,14 +327,16 @@ def test_the_learning_rate_falls_linearly_over_the_episodes(tmp_path):
 
 
 def test_train_command_reads_team_sizes_and_arenas_and_names_bad_ones(capsys):
-    from dacoop.cli import build_parser
+    from dacoop.cli import _recipe_changes, build_parser
 
     args = build_parser().parse_args(["train", "--teams", "3,4,5,6", "--init", "default", "--epsilon-start", "0.1",
                                       "--lr", "1e-4", "--lr-end", "1e-5", "--checkpoint-every", "250",
-                                      "--train-arenas", "training,gap-left", "--gamma", "0.995", "--out", "runs/x"])
+                                      "--train-arenas", "training,gap-left", "--gamma", "0.995", "--value-warmup", "5000",
+                                      "--out", "runs/x"])
     assert (args.teams, args.init, args.epsilon_start) == ((3, 4, 5, 6), "default", 0.1)
     assert args.train_arenas == ("training", "gap-left")
     assert (args.lr, args.lr_end, args.checkpoint_every, args.gamma) == (1e-4, 1e-5, 250, 0.995)
+    assert _recipe_changes(args)["value_warmup_updates"] == 5000
     for bad, reason in (("3,x", "integers separated by commas, got '3,x'"), ("3,0", "at least 1, got '3,0'")):
         with pytest.raises(SystemExit):
             build_parser().parse_args(["train", "--teams", bad])

@@ -321,6 +321,20 @@ class _Adam:
         self._steps.fill_(int(state["steps"]))
 
 
+def _value_stream_mask(flat: torch.Tensor, network: QNetwork) -> torch.Tensor:
+    """1 over the value stream's parameters in network's flat layout, 0 elsewhere."""
+    mask = torch.zeros_like(flat)
+    layers, _ = _Layers.of(mask, network)
+    split = network.parts().advantage[0].out_features  # the joint head's advantage rows come first
+    head_w, head_b = layers.head
+    head_w[split:] = 1.0
+    head_b[split:] = 1.0
+    for weight, bias in layers.value:
+        weight.fill_(1.0)
+        bias.fill_(1.0)
+    return mask
+
+
 class D3QNLearner:
     """Online and target Q-networks, Adam, and the update counter.
 
@@ -330,6 +344,12 @@ class D3QNLearner:
 
     With n_step > 1 the batch's rewards must be discounted n-step returns and its next_obs
     the observation n steps later; the bootstrap is then discounted by gamma ** n_step.
+
+    value_only_updates: the first updates change the value stream only (the advantage stream
+    and the layers below stay as they are, so the greedy actions do too). A policy fine-tuned
+    where its returns differ (issue 28: the shipped policy in generated arenas, whose Q level
+    is some -6 where the returns give -20) otherwise gets its level corrected through the
+    actions it takes, which lowers those against the ones it never takes.
 
     compile=True runs each batch's gradient through torch.compile, which fuses its small
     element-wise operations into a few C++ loops: about 10 s at the first update, which
@@ -346,9 +366,12 @@ class D3QNLearner:
         n_step: int = 1,
         device: str | torch.device = "cpu",
         compile: bool = False,
+        value_only_updates: int = 0,
     ):
         if target_every < 1 or n_step < 1:
             raise ValueError(f"target_every and n_step must be >= 1, got {target_every}, {n_step}")
+        if value_only_updates < 0:
+            raise ValueError(f"value_only_updates must be >= 0, got {value_only_updates}")
         if network is not None and not isinstance(network, QNetwork):
             raise TypeError(
                 f"network must be a QNetwork (its gradient is written out here), got {type(network).__name__}"
@@ -376,6 +399,8 @@ class D3QNLearner:
         self.n_step = n_step
         self.discount = gamma**n_step
         self.target_every = target_every
+        self.value_only_updates = value_only_updates
+        self._value_mask = _value_stream_mask(self._flat, self.online)
         self.updates = 0
         """Gradient steps taken so far."""
 
@@ -413,6 +438,8 @@ class D3QNLearner:
         """One Adam step on a batch; returns (TD errors (B,) float32, loss before the step)."""
         td, loss = self.compute_gradients(batch, weights)
         with torch.no_grad():
+            if self.updates < self.value_only_updates:
+                self._grad.mul_(self._value_mask)
             self._adam.step(self._grad)
             self.updates += 1
             if self.updates % self.target_every == 0:

@@ -57,6 +57,9 @@ class Recipe:
     beta_end: float = 1.0
     reward_clip: float = 10.0
     """Rewards are divided by the running std of all rewards seen and clipped to +-this."""
+    value_warmup_updates: int = 0
+    """The first updates change the value stream only (D3QNLearner's value_only_updates): to
+    fine-tune a policy (--init) where its returns differ without reordering its choices."""
 
 
 RECIPES = {

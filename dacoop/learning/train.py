@@ -285,7 +285,8 @@ def train(config: TrainConfig, resume: bool = False, progress: bool = True, view
 
     network = init.network if init else QNetwork(action_count(config.action_space), LAYOUTS[config.observation].n_local)
     learner = D3QNLearner(network, lr=recipe.lr, gamma=recipe.gamma,
-                          target_every=recipe.target_every, n_step=recipe.n_step, compile=compile)
+                          target_every=recipe.target_every, n_step=recipe.n_step, compile=compile,
+                          value_only_updates=recipe.value_warmup_updates)
     # One replay per observation width (team size), sharing the recipe's capacity.
     widths = sorted({env.observation_size for env in envs})
     replays = {w: PrioritizedReplay(w, recipe.replay_capacity // len(widths), alpha=recipe.alpha) for w in widths}
@@ -541,6 +542,8 @@ def _check_overrides(recipe: Recipe) -> None:
     for name, value in (("lr", recipe.lr), ("lr_end", recipe.lr_end)):
         if value is not None and not value > 0.0:
             raise ValueError(f"{name} must be above 0, got {value}")
+    if recipe.value_warmup_updates < 0:
+        raise ValueError(f"value_warmup_updates must be at least 0, got {recipe.value_warmup_updates}")
     if not 0.0 < recipe.gamma < 1.0:
         raise ValueError(f"gamma must be between 0 and 1 (both excluded), got {recipe.gamma}")
 
