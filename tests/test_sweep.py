@@ -59,15 +59,14 @@ def test_every_shipped_sweep_spec_checks(capsys, monkeypatch, spec):
     assert capsys.readouterr().out.startswith(f"sweeps/{spec}: ")
 
 
-@pytest.mark.parametrize("name, teams", [("generalist-ablation", ""), ("generalist-ablation-teams3", " --teams 3")])
-def test_the_ablation_specs_list_the_four_variants(capsys, monkeypatch, name, teams):
+def test_the_ablation_spec_lists_the_four_variants(capsys, monkeypatch):
     monkeypatch.chdir(ROOT)
-    assert main(["sweep", f"sweeps/{name}.json", "--check"]) == 0
+    assert main(["sweep", "sweeps/generalist-ablation.json", "--check"]) == 0
     lines = [line.strip() for line in capsys.readouterr().out.splitlines()[1:]]
     rest = WARM.removeprefix("--recipe generalist --init default ")
     variants = [(o, a) for o in ("paper", "scan") for a in ("dacoop", "dacoop-side")]
     assert lines == [f"{i}_observation-{o}_action-space-{a}: --recipe generalist --init default --observation {o} "
-                     f"--action-space {a}{teams} {rest} --seed 0" for i, (o, a) in enumerate(variants)]
+                     f"--action-space {a} {rest} --seed 0" for i, (o, a) in enumerate(variants)]
 
 
 def test_a_killed_sweep_resumes_and_ends_with_every_trial_its_run_folder_and_the_table(tmp_path):
