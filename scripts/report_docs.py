@@ -18,6 +18,7 @@ from dacoop.cli import main as dacoop
 RUNS = {
     "DACOOP, fast from scratch": "runs/fid-fast-s0",
     "DACOOP, its fine-tune": "runs/fid-tune-s0",
+    "DACOOP, the shipped policy fine-tuned with a value warm-up": "runs/fid-tune-warmup",
 }
 OUT = "docs/generated"
 
