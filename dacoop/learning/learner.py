@@ -349,7 +349,9 @@ class D3QNLearner:
     and the layers below stay as they are, so the greedy actions do too). A policy fine-tuned
     where its returns differ (issue 28: the shipped policy in generated arenas, whose Q level
     is some -6 where the returns give -20) otherwise gets its level corrected through the
-    actions it takes, which lowers those against the ones it never takes.
+    actions it takes, which lowers those against the ones it never takes. Measured, it keeps
+    the starting policy while it lasts; after it the choices drift much as without it
+    (docs/results-notes.md, "Can a policy transfer to arenas it never saw?").
 
     compile=True runs each batch's gradient through torch.compile, which fuses its small
     element-wise operations into a few C++ loops: about 10 s at the first update, which
