@@ -114,7 +114,6 @@ def choose_controller(spec: ControllerSpec | None, layers: tuple[ShieldParams, E
         return FALLBACK_APF.build(), FALLBACK_APF.env_settings()
 
 
-
 class Session:
     """One episode on the robots of a backend; see the module docstring for the commands."""
 
