@@ -19,6 +19,7 @@ RUNS = {
     "DACOOP, fast from scratch": "runs/fid-fast-s0",
     "DACOOP, its fine-tune": "runs/fid-tune-s0",
     "DACOOP, the shipped policy fine-tuned with a value warm-up": "runs/fid-tune-warmup",
+    "D3QN, fast from scratch": "runs/fid-d3qn-s0",
 }
 OUT = "docs/generated"
 
