@@ -6,8 +6,8 @@ import math
 
 import numpy as np
 import pytest
-
 from conftest import make_arena
+
 from dacoop.sim.scan import ScanGeometry, range_scan
 
 BOX = {"type": "box", "x_m": [2.0, 2.5], "y_m": [1.0, 1.5]}
