@@ -649,10 +649,12 @@ def test_train_view_shows_the_learning_curve_live(page, tmp_path):
         other.wait_for_function("document.body.innerText.includes('Learning curve')", timeout=60_000)
         first = wait_until(lambda: caption_episode(other), timeout_s=600.0, what="the first episodes")
         assert first < 30
-        image = uplot_image(other)
-        wait_until(lambda: (caption_episode(other) or 0) > first, timeout_s=600.0, what="more episodes")
+        # The caption and the chart arrive as separate messages and the canvas redraws a frame
+        # later, so the chart is compared with itself once more episodes have come, not read at once.
+        image = wait_until(lambda: uplot_image(other), what="the chart")
+        wait_until(lambda: (caption_episode(other) or 0) > first and uplot_image(other) != image,
+                   timeout_s=600.0, what="more episodes on the chart")
         assert train.poll() is None, "the chart grew only after training had ended"
-        assert uplot_image(other) != image
         assert train.wait(timeout=900) == 0, log.read_text()[-2000:]
     finally:
         if other is not None:
